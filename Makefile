@@ -1,0 +1,36 @@
+# Two commands set everything up on a fresh machine: `make demo` and `make test`.
+# Headless rendering needs Debian's libosmesa6 (`make system-deps`, run as root).
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+export MUJOCO_GL ?= osmesa
+export PYOPENGL_PLATFORM ?= osmesa
+
+.PHONY: venv system-deps demo test lint bench clean
+
+system-deps:
+	@if ! ldconfig -p | grep -q libOSMesa; then \
+		apt-get update && apt-get install -y --no-install-recommends libosmesa6; fi
+
+$(BIN)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	# The pinned CPU build first: anything asking for a bare `torch` then finds it satisfied.
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[test]'
+	touch $@
+
+venv: system-deps $(BIN)/.installed
+
+demo: venv
+	$(BIN)/cortexmt-tasks --render docs/tasks.png
+
+test: venv
+	$(BIN)/ruff check cortexmt envs policies tests benchmarks
+	$(BIN)/pytest -q
+
+bench: venv
+	$(BIN)/python benchmarks/env_step.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info

@@ -1,0 +1,46 @@
+"""CortexMT: 27 robot tasks behind one Gymnasium interface, for multi-task visual policies.
+
+``import cortexmt`` registers every task as ``CortexMT/<benchmark>-<task>-v0``; no
+simulator is imported until a task is made.
+
+Rendering is headless: unless ``MUJOCO_GL`` is already set, it is set to ``osmesa``
+here, before any simulator imports MuJoCo (set ``MUJOCO_GL=egl`` on a GPU machine).
+"""
+
+import os
+
+if "MUJOCO_GL" not in os.environ:
+    os.environ["MUJOCO_GL"] = "osmesa"
+if os.environ["MUJOCO_GL"] == "osmesa":
+    os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+
+# The GL backend must be chosen before MuJoCo is imported, hence the late imports.
+# ruff: noqa: E402
+
+from cortexmt.catalogue import (
+    ACTION_SIZE,
+    CATALOGUE,
+    FRAME_STACK,
+    PROPRIO_SIZE,
+    Metric,
+    RenderSettings,
+    TaskSpec,
+    get_task,
+    select_tasks,
+)
+from cortexmt.registration import register_all
+
+__all__ = [
+    "ACTION_SIZE",
+    "CATALOGUE",
+    "FRAME_STACK",
+    "PROPRIO_SIZE",
+    "Metric",
+    "RenderSettings",
+    "TaskSpec",
+    "get_task",
+    "select_tasks",
+]
+__version__ = "0.1.0"
+
+register_all()

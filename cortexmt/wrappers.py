@@ -1,0 +1,117 @@
+"""Small wrappers that make every backend look alike.
+
+Applied in this order by :func:`cortexmt.registration.make_task_env`:
+``PadProprio`` -> ``StackFrames`` -> ``PadAction`` (then gymnasium's ``TimeLimit``).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from cortexmt.catalogue import ACTION_SIZE, FRAME_STACK, PROPRIO_SIZE
+
+
+def check_action(action: Any, size: int, context: str, hint: str = "") -> np.ndarray:
+    """Returns ``action`` as a float64 vector of ``size``; rejects other shapes.
+
+    ``context`` names what expects the action and ``hint`` follows the shapes, for the
+    error message.
+    """
+    array = np.asarray(action, dtype=np.float64)
+    if array.shape != (size,):
+        raise ValueError(f"{context} expects an action of shape ({size},), got {array.shape}{hint}")
+    return array
+
+
+def _check_size(name: str, value: Any, minimum: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise ValueError(f"{name} must be an int >= {minimum}, got {value!r}")
+    return value
+
+
+def _check_dict_key(env: gym.Env, key: str, wrapper: str) -> spaces.Box:
+    space = env.observation_space
+    if not isinstance(space, spaces.Dict) or key not in space.spaces:
+        raise ValueError(f"{wrapper} needs a Dict observation with key {key!r}, got {space}")
+    return space.spaces[key]
+
+
+class PadProprio(gym.ObservationWrapper):
+    """Zero-pads ``proprio`` to ``size`` so that every task's vector has the same length."""
+
+    def __init__(self, env: gym.Env, size: int = PROPRIO_SIZE) -> None:
+        super().__init__(env)
+        native = _check_dict_key(env, "proprio", "PadProprio").shape[0]
+        self.size = _check_size("size", size, native)
+        self._native = native
+        self.observation_space = spaces.Dict(
+            {
+                **env.observation_space.spaces,
+                "proprio": spaces.Box(-np.inf, np.inf, (self.size,), np.float32),
+            }
+        )
+
+    def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        padded = np.zeros(self.size, dtype=np.float32)
+        padded[: self._native] = observation["proprio"]
+        return {**observation, "proprio": padded}
+
+
+class StackFrames(gym.Wrapper):
+    """Replaces ``frame`` by ``pixels``: the last ``num_frames`` frames, oldest first.
+
+    At reset the first frame fills the whole history, so the first observation already
+    has the full shape and shows no motion.
+    """
+
+    def __init__(self, env: gym.Env, num_frames: int = FRAME_STACK) -> None:
+        super().__init__(env)
+        frame_space = _check_dict_key(env, "frame", "StackFrames")
+        self.num_frames = _check_size("num_frames", num_frames, 1)
+        others = {k: v for k, v in env.observation_space.spaces.items() if k != "frame"}
+        pixels = spaces.Box(0, 255, (self.num_frames, *frame_space.shape), np.uint8)
+        self.observation_space = spaces.Dict({"pixels": pixels, **others})
+        self._frames: deque[np.ndarray] = deque(maxlen=self.num_frames)
+
+    def reset(self, **kwargs: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        observation, info = self.env.reset(**kwargs)
+        self._frames.clear()
+        self._frames.extend([observation["frame"]] * self.num_frames)
+        return self._stacked(observation), info
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], Any, bool, bool, dict[str, Any]]:
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        self._frames.append(observation["frame"])
+        return self._stacked(observation), reward, terminated, truncated, info
+
+    def _stacked(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        rest = {k: v for k, v in observation.items() if k != "frame"}
+        return {"pixels": np.stack(self._frames), **rest}
+
+
+class PadAction(gym.ActionWrapper):
+    """Accepts a ``size``-dim action and passes on its first ``action_dim`` components.
+
+    The rest are ignored entirely (even NaN there changes nothing), so one policy head
+    serves every task; ``action_mask`` says which components a task uses.
+    """
+
+    def __init__(self, env: gym.Env, size: int = ACTION_SIZE) -> None:
+        super().__init__(env)
+        native = env.action_space.shape[0]
+        self.size = _check_size("size", size, native)
+        self._native = native
+        self.action_space = spaces.Box(-1.0, 1.0, (self.size,), np.float32)
+        self.action_mask = np.arange(self.size) < native
+        task = getattr(env.unwrapped, "task", None)
+        name = task.env_id if task is not None else type(env.unwrapped).__name__
+        self._context = name
+        self._hint = f" (the task uses the first {native} components, the rest are ignored)"
+
+    def action(self, action: Any) -> np.ndarray:
+        return check_action(action, self.size, self._context, self._hint)[: self._native]

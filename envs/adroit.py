@@ -1,0 +1,52 @@
+"""Adroit hand backend (gymnasium-robotics): proprio = the hand's joint positions."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+from gymnasium_robotics.envs.adroit_hand.adroit_pen import AdroitHandPenEnv
+from gymnasium_robotics.envs.adroit_hand.adroit_relocate import AdroitHandRelocateEnv
+
+from cortexmt.catalogue import TaskSpec
+from cortexmt.envs.base import SimulatorEnv
+
+_ENV_CLASSES = {
+    "AdroitHandPen-v1": AdroitHandPenEnv,
+    "AdroitHandRelocate-v1": AdroitHandRelocateEnv,
+}
+
+
+class AdroitEnv(SimulatorEnv):
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 100}
+
+    def __init__(self, task: TaskSpec, **kwargs: Any) -> None:
+        super().__init__(task, **kwargs)
+        try:
+            env_class = _ENV_CLASSES[task.native_task]
+        except KeyError:
+            raise ValueError(f"no Adroit backend for {task.native_task!r}") from None
+        with warnings.catch_warnings():
+            # Relocate warns that its dense reward's sign differs from the original
+            # release; CortexMT scores success, not reward.
+            warnings.simplefilter("ignore")
+            self.simulator = env_class()
+
+    def _reset_simulator(self, seed: int) -> np.ndarray:
+        self.simulator.reset(seed=seed)
+        return self._proprio()
+
+    def _simulate(self, action: np.ndarray) -> tuple[float, bool, np.ndarray]:
+        _, reward, _, _, info = self.simulator.step(action)
+        return float(reward), bool(info["success"]), self._proprio()
+
+    def _proprio(self) -> np.ndarray:
+        return self.simulator.data.qpos[: self.task.proprio_dim].copy()
+
+    def _mujoco(self) -> tuple[Any, Any]:
+        return self.simulator.model, self.simulator.data
+
+    def close(self) -> None:
+        super().close()
+        self.simulator.close()

@@ -1,0 +1,130 @@
+"""What every simulator backend shares: spaces, seeding, action checks and frames.
+
+A backend is a native-sized Gymnasium env: its action has the task's own ``action_dim``
+components, its observation is ``{"frame": (H, W, 3) uint8, "proprio": (proprio_dim,)}``.
+The wrappers in :mod:`cortexmt.wrappers` turn it into the unified interface.
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.error import ResetNeeded
+
+from cortexmt.catalogue import DEFAULT_IMAGE_SIZE, TaskSpec
+from cortexmt.rendering import FrameRenderer, check_image_sizes
+from cortexmt.wrappers import check_action
+
+# Simulator seeds are drawn from the env's generator, so `reset(seed=s)` fixes a whole
+# sequence of episodes and a reset without a seed continues it.
+_SEED_BOUND = 2**31 - 1
+
+
+class SimulatorEnv(gym.Env):
+    """Base class of the three backends; subclasses drive their simulator."""
+
+    metadata: dict[str, Any] = {"render_modes": ["rgb_array"], "render_fps": 20}
+
+    def __init__(
+        self,
+        task: TaskSpec,
+        image_size: int = DEFAULT_IMAGE_SIZE,
+        render_size: int | None = None,
+        pixels: bool = True,
+        render_mode: str | None = None,
+    ) -> None:
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        check_image_sizes(image_size, render_size)
+        self.task = task
+        self.pixels = pixels
+        self.render_mode = render_mode
+        self.action_space = spaces.Box(-1.0, 1.0, (task.action_dim,), np.float32)
+        observation = {"proprio": spaces.Box(-np.inf, np.inf, (task.proprio_dim,), np.float32)}
+        if pixels:
+            observation["frame"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+        self.observation_space = spaces.Dict(observation)
+        self._image_size = image_size
+        self._render_size = render_size
+        self._renderer: FrameRenderer | None = None
+        self._last_frame: np.ndarray | None = None
+        self._needs_reset = True
+        #: The seed the simulator's episode was started from (drawn at each reset).
+        self.simulator_seed: int | None = None
+
+    # --- what a backend implements ----------------------------------------------------
+
+    @abstractmethod
+    def _reset_simulator(self, seed: int) -> np.ndarray:
+        """Starts an episode from ``seed``; returns the native proprio vector."""
+
+    @abstractmethod
+    def _simulate(self, action: np.ndarray) -> tuple[float, bool, np.ndarray]:
+        """Applies ``action`` for one simulator step; returns (reward, success, proprio)."""
+
+    @abstractmethod
+    def _mujoco(self) -> tuple[Any, Any]:
+        """The ``(MjModel, MjData)`` pair to render."""
+
+    # --- the gymnasium API --------------------------------------------------------------
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        super().reset(seed=seed)
+        self.simulator_seed = int(self.np_random.integers(_SEED_BOUND))
+        proprio = self._reset_simulator(self.simulator_seed)
+        self._needs_reset = False
+        return self._observe(proprio), {"success": False, "reward": 0.0}
+
+    def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
+        if self._needs_reset:
+            raise ResetNeeded(f"{self.task.env_id}: call reset() before step()")
+        action = check_action(action, self.task.action_dim, f"{self.task.env_id} (native)")
+        if not np.all(np.isfinite(action)):
+            bad = np.flatnonzero(~np.isfinite(action)).tolist()
+            raise ValueError(
+                f"{self.task.env_id}: action has non-finite values in components {bad}"
+            )
+        # Documented contract: out-of-range components are clipped to [-1, 1].
+        action = np.clip(action, -1.0, 1.0)
+        reward, success = 0.0, False
+        for _ in range(self.task.action_repeat):
+            step_reward, success, proprio = self._simulate(action)
+            reward += step_reward
+        info = {"success": bool(success), "reward": float(reward)}
+        return self._observe(proprio), float(reward), False, False, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            return None
+        if self._last_frame is None:
+            self._last_frame = self._render_frame()
+        return self._last_frame
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # --- helpers ------------------------------------------------------------------------
+
+    def _observe(self, proprio: np.ndarray) -> dict[str, np.ndarray]:
+        observation = {"proprio": np.asarray(proprio, dtype=np.float32).reshape(-1)}
+        self._last_frame = None
+        if self.pixels:
+            self._last_frame = self._render_frame()
+            observation["frame"] = self._last_frame
+        return observation
+
+    def _render_frame(self) -> np.ndarray:
+        model, data = self._mujoco()
+        if self._renderer is None:
+            self._renderer = FrameRenderer(
+                model, self.task.camera, self.task.render, self._image_size, self._render_size
+            )
+        return self._renderer.render(data)

@@ -1,0 +1,47 @@
+"""dm-control suite backend: state-free (no proprio), action repeat 2, return-scored."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from dm_control import suite
+
+from cortexmt.catalogue import TaskSpec
+from cortexmt.envs.base import SimulatorEnv
+
+
+class DMCEnv(SimulatorEnv):
+    def __init__(self, task: TaskSpec, **kwargs: Any) -> None:
+        super().__init__(task, **kwargs)
+        domain, name = task.native_task.split("/")
+        self.simulator = suite.load(domain, name, task_kwargs={"random": 0})
+        spec = self.simulator.action_spec()
+        if (
+            spec.shape != (task.action_dim,)
+            or np.any(spec.minimum != -1)
+            or np.any(spec.maximum != 1)
+        ):
+            raise ValueError(
+                f"{task.native_task}: expected a [-1, 1]^{task.action_dim} action, "
+                f"got shape {spec.shape} in [{spec.minimum}, {spec.maximum}]"
+            )
+        control_rate = 1.0 / self.simulator.control_timestep()
+        self.metadata = {**self.metadata, "render_fps": round(control_rate / task.action_repeat)}
+
+    def _reset_simulator(self, seed: int) -> np.ndarray:
+        # The suite draws its initial state from the task's RandomState.
+        self.simulator.task._random = np.random.RandomState(seed)
+        self.simulator.reset()
+        return np.zeros(0)
+
+    def _simulate(self, action: np.ndarray) -> tuple[float, bool, np.ndarray]:
+        time_step = self.simulator.step(action)
+        return float(time_step.reward or 0.0), False, np.zeros(0)
+
+    def _mujoco(self) -> tuple[Any, Any]:
+        return self.simulator.physics.model.ptr, self.simulator.physics.data.ptr
+
+    def close(self) -> None:
+        super().close()
+        self.simulator.close()

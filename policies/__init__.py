@@ -1,0 +1,1 @@
+"""Built-in agents (installed as ``cortexmt.policies``); none ship yet."""
