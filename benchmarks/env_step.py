@@ -25,9 +25,9 @@ import sys
 import time
 import warnings
 from collections.abc import Callable
+from importlib.metadata import version
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 
 import cortexmt
@@ -129,7 +129,7 @@ def main() -> None:
     print(
         f"command: `python {' '.join(sys.argv)}`; commit {commit or 'unknown'}; "
         f"{platform.machine()}, {len(os.sched_getaffinity(0))} cores, "
-        f"python {platform.python_version()}, mujoco {mujoco.__version__}\n"
+        f"python {platform.python_version()}, mujoco {version('mujoco')}\n"
     )
     print(
         "| task | cortexmt | same camera, stock settings | simulator's render() | "

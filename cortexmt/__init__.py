@@ -8,9 +8,19 @@ here, before any simulator imports MuJoCo (set ``MUJOCO_GL=egl`` on a GPU machin
 """
 
 import os
+import sys
+import warnings
 
 if "MUJOCO_GL" not in os.environ:
     os.environ["MUJOCO_GL"] = "osmesa"
+    if "mujoco" in sys.modules:
+        warnings.warn(
+            "mujoco was imported before cortexmt with MUJOCO_GL unset, so it chose its windowed "
+            "GL backend; for headless rendering set MUJOCO_GL=osmesa (or egl) before importing "
+            "mujoco, or import cortexmt first",
+            RuntimeWarning,
+            stacklevel=2,
+        )
 if os.environ["MUJOCO_GL"] == "osmesa":
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
 
