@@ -34,12 +34,15 @@ class AdroitEnv(SimulatorEnv):
             self.simulator = env_class()
 
     def _reset_simulator(self, seed: int) -> np.ndarray:
-        self.simulator.reset(seed=seed)
+        self._native_observation, _ = self.simulator.reset(seed=seed)
         return self._proprio()
 
     def _simulate(self, action: np.ndarray) -> tuple[float, bool, np.ndarray]:
-        _, reward, _, _, info = self.simulator.step(action)
+        self._native_observation, reward, _, _, info = self.simulator.step(action)
         return float(reward), bool(info["success"]), self._proprio()
+
+    def state(self) -> np.ndarray:
+        return self._native_observation.copy()
 
     def _proprio(self) -> np.ndarray:
         return self.simulator.data.qpos[: self.task.proprio_dim].copy()

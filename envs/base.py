@@ -70,6 +70,10 @@ class SimulatorEnv(gym.Env):
     def _mujoco(self) -> tuple[Any, Any]:
         """The ``(MjModel, MjData)`` pair to render."""
 
+    @abstractmethod
+    def state(self) -> np.ndarray:
+        """The simulator's full low-dimensional observation, for privileged experts only."""
+
     # --- the gymnasium API --------------------------------------------------------------
 
     def reset(

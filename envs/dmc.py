@@ -32,12 +32,19 @@ class DMCEnv(SimulatorEnv):
     def _reset_simulator(self, seed: int) -> np.ndarray:
         # The suite draws its initial state from the task's RandomState.
         self.simulator.task._random = np.random.RandomState(seed)
-        self.simulator.reset()
+        self._time_step = self.simulator.reset()
         return np.zeros(0)
 
     def _simulate(self, action: np.ndarray) -> tuple[float, bool, np.ndarray]:
-        time_step = self.simulator.step(action)
-        return float(time_step.reward or 0.0), False, np.zeros(0)
+        self._time_step = self.simulator.step(action)
+        return float(self._time_step.reward or 0.0), False, np.zeros(0)
+
+    def state(self) -> np.ndarray:
+        """The suite's observation dict, flattened in its own key order."""
+        parts = [
+            np.asarray(v, dtype=np.float64).ravel() for v in self._time_step.observation.values()
+        ]
+        return np.concatenate(parts)
 
     def _mujoco(self) -> tuple[Any, Any]:
         return self.simulator.physics.model.ptr, self.simulator.physics.data.ptr

@@ -31,12 +31,19 @@ class MetaWorldEnv(SimulatorEnv):
 
     def _reset_simulator(self, seed: int) -> np.ndarray:
         self.simulator.seed(seed)
-        observation, _ = self.simulator.reset()
-        return self._proprio(observation)
+        self._native_observation, _ = self.simulator.reset()
+        return self._proprio(self._native_observation)
 
     def _simulate(self, action: np.ndarray) -> tuple[float, bool, np.ndarray]:
         observation, reward, _, _, info = self.simulator.step(action.astype(np.float32))
+        self._native_observation = observation
         return float(reward), bool(info["success"]), self._proprio(observation)
+
+    def state(self) -> np.ndarray:
+        """MetaWorld's 39-dim observation with the goal filled in (agents never see it)."""
+        state = self._native_observation.copy()
+        state[-3:] = self.simulator._get_pos_goal()
+        return state
 
     def _proprio(self, observation: np.ndarray) -> np.ndarray:
         # Taken from the step's observation: calling `_get_obs()` again would advance

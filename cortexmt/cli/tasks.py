@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
-import tempfile
 from collections.abc import Sequence
 
 import numpy as np
 
+from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import BENCHMARKS, CATALOGUE, SPLITS, TaskSpec
 
 _COLUMNS = ("id", "benchmark", "split", "action dim", "horizon", "camera", "metric")
@@ -87,19 +86,6 @@ def wrap_label(draw, name: str, width: int, max_lines: int = 2) -> list[str]:
     return lines
 
 
-def save_atomically(image, path: str) -> None:
-    directory = os.path.dirname(os.path.abspath(path))
-    os.makedirs(directory, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(suffix=".png", dir=directory)
-    os.close(handle)
-    try:
-        image.save(temporary, format="PNG")
-        os.replace(temporary, path)
-    except BaseException:
-        os.unlink(temporary)
-        raise
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="cortexmt-tasks", description="List the CortexMT tasks, or render a contact sheet."
@@ -122,7 +108,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(format_table(task_rows(specs)))
     print(f"\n{len(specs)} tasks")
     if args.render is not None:
-        save_atomically(contact_sheet(specs, args.size, args.seed), args.render)
+        sheet = contact_sheet(specs, args.size, args.seed)
+        write_atomically(args.render, lambda temporary: sheet.save(temporary, format="PNG"))
         print(f"contact sheet written to {args.render}")
     return 0
 

@@ -1,0 +1,277 @@
+"""State-based SAC experts for the five DMC tasks.
+
+Trained with stable-baselines3 on the very task agents face (CortexMT's DMC backend:
+action repeat 2, 500 agent steps), from the suite's full state rather than pixels. The
+deterministic actor is exported to ``weights/<task>.safetensors`` and run with numpy.
+
+Training is resumable in chunks: ``cortexmt-train-expert --task dmc-walker-walk`` keeps
+the SB3 model and replay buffer under ``$CORTEXMT_HOME/experts/<task>/`` (local files,
+never shipped), checkpoints every ``--checkpoint-every`` steps, evaluates the actor on
+validation seeds (400+i) and re-exports it each time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.wrappers import TimeLimit
+
+from cortexmt.catalogue import TaskSpec, get_task, select_tasks
+from cortexmt.envs.experts.mlp import SquashedMLP
+from cortexmt.registration import load_backend
+
+WEIGHTS = Path(__file__).parent / "weights"
+VALIDATION_SEED = 400
+
+#: Environment steps per task (agent steps, each 2 control steps); easy tasks need fewer.
+DEFAULT_STEPS = {
+    "dmc-walker-stand": 150_000,
+    "dmc-walker-walk": 400_000,
+    "dmc-reacher-easy": 150_000,
+    "dmc-cheetah-run": 600_000,
+    "dmc-finger-spin": 300_000,
+}
+
+
+def cortexmt_home() -> Path:
+    return Path(os.environ.get("CORTEXMT_HOME", Path.home() / ".cache" / "cortexmt"))
+
+
+def weights_path(task: str) -> Path:
+    return WEIGHTS / f"{task}.safetensors"
+
+
+class StateObservation(gym.ObservationWrapper):
+    """Replaces the backend's observation by the simulator's flattened state."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        size = sum(
+            int(np.prod(s.shape)) for s in env.unwrapped.simulator.observation_spec().values()
+        )
+        self.observation_space = spaces.Box(-np.inf, np.inf, (size,), np.float32)
+
+    def observation(self, observation: Any) -> np.ndarray:
+        return self.env.unwrapped.state().astype(np.float32)
+
+
+def make_state_env(spec: TaskSpec) -> gym.Env:
+    """The task's own backend (no pixels), its horizon, and state observations."""
+    if spec.benchmark != "dmc":
+        raise ValueError(f"SAC experts are for DMC tasks, got {spec.name}")
+    return TimeLimit(StateObservation(load_backend(spec)(spec, pixels=False)), spec.horizon)
+
+
+class DMCExpert:
+    """The shipped actor for one DMC task: state in, native action out."""
+
+    def __init__(self, task: str, path: str | Path | None = None) -> None:
+        self.spec = get_task(task)
+        path = Path(path) if path is not None else weights_path(self.spec.name)
+        if not path.exists():
+            raise FileNotFoundError(
+                f"no expert weights for {self.spec.name} at {path}; train them with "
+                f"`cortexmt-train-expert --task {self.spec.name}`"
+            )
+        self.policy = SquashedMLP.load(path)
+
+    def act(self, backend: gym.Env) -> np.ndarray:
+        return self.policy(backend.unwrapped.state())
+
+
+def evaluate(policy: SquashedMLP, spec: TaskSpec, episodes: int, first_seed: int) -> list[float]:
+    """Episode returns of ``policy`` on seeds ``first_seed + i``."""
+    env = make_state_env(spec)
+    returns = []
+    for i in range(episodes):
+        state, _ = env.reset(seed=first_seed + i)
+        total, done = 0.0, False
+        while not done:
+            state, reward, terminated, truncated, _ = env.step(policy(state))
+            total += reward
+            done = terminated or truncated
+        returns.append(total)
+    return returns
+
+
+@dataclass(frozen=True)
+class SACConfig:
+    total_steps: int
+    seed: int = 0
+    learning_rate: float = 3e-4
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    learning_starts: int = 5_000
+    gamma: float = 0.99
+    tau: float = 0.005
+    hidden: tuple[int, ...] = (256, 256)
+    checkpoint_every: int = 25_000
+    eval_episodes: int = 5
+
+
+def export_actor(model: Any, spec: TaskSpec, card: dict[str, Any]) -> SquashedMLP:
+    actor = model.policy.actor
+    linears = [m for m in actor.latent_pi if hasattr(m, "weight")] + [actor.mu]
+    weights = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in linears]
+    return SquashedMLP(weights, card)
+
+
+def _git_commit() -> str:
+    out = subprocess.run(
+        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
+    )
+    return out.stdout.strip() or "unknown"
+
+
+def train(
+    spec: TaskSpec, config: SACConfig, home: Path, command: str, weights_dir: Path = WEIGHTS
+) -> Path:
+    """Trains (or resumes) the SAC expert of ``spec``; returns the exported weights' path."""
+    import torch
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    torch.set_num_threads(1)  # two experts train side by side on a 2-core machine
+    run_dir = home / "experts" / spec.name
+    run_dir.mkdir(parents=True, exist_ok=True)
+    model_path, buffer_path = run_dir / "sac.zip", run_dir / "replay_buffer.pkl"
+    log_path = run_dir / "log.csv"
+    env = make_state_env(spec)
+    if model_path.exists():
+        model = SAC.load(model_path, env=env, device="cpu")
+        if buffer_path.exists():
+            model.load_replay_buffer(buffer_path)
+        print(f"{spec.name}: resuming at step {model.num_timesteps}", flush=True)
+    else:
+        model = SAC(
+            "MlpPolicy",
+            env,
+            learning_rate=config.learning_rate,
+            buffer_size=config.buffer_size,
+            learning_starts=config.learning_starts,
+            batch_size=config.batch_size,
+            gamma=config.gamma,
+            tau=config.tau,
+            seed=config.seed,
+            device="cpu",
+            policy_kwargs={"net_arch": list(config.hidden)},
+            verbose=0,
+        )
+    started, start_steps = time.time(), model.num_timesteps
+    exported = Path(weights_dir) / f"{spec.name}.safetensors"
+    last_checkpoint = [-1]
+
+    def checkpoint() -> None:
+        if last_checkpoint[0] == model.num_timesteps:
+            return
+        last_checkpoint[0] = model.num_timesteps
+        for path, save in ((model_path, model.save), (buffer_path, model.save_replay_buffer)):
+            temporary = path.with_name(path.name + ".tmp")
+            save(temporary)
+            # SB3 appends ".zip" to model files it saves.
+            written = (
+                temporary if temporary.exists() else temporary.with_name(temporary.name + ".zip")
+            )
+            os.replace(written, path)
+        card = {
+            "task": spec.name,
+            "algorithm": "SAC (stable-baselines3)",
+            "steps": model.num_timesteps,
+            "config": asdict(config),
+            "command": command,
+            "commit": _git_commit(),
+            "observation": "dm-control suite observation dict, flattened in its key order",
+        }
+        policy = export_actor(model, spec, card)
+        returns = evaluate(policy, spec, config.eval_episodes, VALIDATION_SEED)
+        policy.card["validation"] = {
+            "seeds": f"{VALIDATION_SEED}..{VALIDATION_SEED + len(returns) - 1}",
+            "mean_return": float(np.mean(returns)),
+        }
+        policy.save(exported)
+        new_log = not log_path.exists()
+        with open(log_path, "a", newline="") as handle:
+            writer = csv.writer(handle)
+            if new_log:
+                writer.writerow(["steps", "wall_s", "val_mean_return", "val_score"])
+            writer.writerow(
+                [
+                    model.num_timesteps,
+                    round(time.time() - started, 1),
+                    round(float(np.mean(returns)), 2),
+                    round(float(np.mean(returns)) / 10, 2),
+                ]
+            )
+        print(
+            f"{spec.name}: step {model.num_timesteps}, validation score "
+            f"{np.mean(returns) / 10:.1f} (return {np.mean(returns):.0f})",
+            flush=True,
+        )
+
+    class Progress(BaseCallback):
+        def _on_step(self) -> bool:
+            steps = self.num_timesteps
+            if steps % 5_000 == 0:
+                rate = (steps - start_steps) / max(time.time() - started, 1e-9)
+                eta = (config.total_steps - steps) / max(rate, 1e-9)
+                print(
+                    f"{spec.name}: {steps}/{config.total_steps} steps, {rate:.0f} steps/s, "
+                    f"ETA {eta / 60:.0f} min",
+                    flush=True,
+                )
+            if steps % config.checkpoint_every == 0:
+                checkpoint()
+            return True
+
+    remaining = config.total_steps - model.num_timesteps
+    if remaining > 0:
+        model.learn(remaining, callback=Progress(), reset_num_timesteps=False)
+    checkpoint()
+    return exported
+
+
+def main(argv: list[str] | None = None) -> int:
+    dmc_tasks = [spec.name for spec in select_tasks("dmc")]
+    parser = argparse.ArgumentParser(
+        prog="cortexmt-train-expert", description=__doc__.splitlines()[0]
+    )
+    parser.add_argument("--task", required=True, choices=dmc_tasks)
+    parser.add_argument("--steps", type=int, help="total environment steps (default: per task)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--checkpoint-every", type=int, default=25_000)
+    parser.add_argument(
+        "--weights-dir",
+        type=Path,
+        default=WEIGHTS,
+        help="where the actor is exported (default: the shipped weights)",
+    )
+    args = parser.parse_args(argv)
+    spec = get_task(args.task)
+    config = SACConfig(
+        total_steps=args.steps or DEFAULT_STEPS[spec.name],
+        seed=args.seed,
+        checkpoint_every=args.checkpoint_every,
+    )
+    if config.total_steps <= 0 or config.checkpoint_every <= 0:
+        parser.error("--steps and --checkpoint-every must be positive")
+    command = shlex.join(["cortexmt-train-expert", *(sys.argv[1:] if argv is None else argv)])
+    path = train(spec, config, cortexmt_home(), command, args.weights_dir)
+    print(json.dumps(SquashedMLP.load(path).card, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
