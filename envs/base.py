@@ -55,6 +55,8 @@ class SimulatorEnv(gym.Env):
         self._needs_reset = True
         #: The seed the simulator's episode was started from (drawn at each reset).
         self.simulator_seed: int | None = None
+        #: Whether the last step solved the task (read by privileged experts).
+        self.last_success = False
 
     # --- what a backend implements ----------------------------------------------------
 
@@ -83,6 +85,7 @@ class SimulatorEnv(gym.Env):
         self.simulator_seed = int(self.np_random.integers(_SEED_BOUND))
         proprio = self._reset_simulator(self.simulator_seed)
         self._needs_reset = False
+        self.last_success = False
         return self._observe(proprio), {"success": False, "reward": 0.0}
 
     def step(self, action: Any) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
@@ -100,7 +103,8 @@ class SimulatorEnv(gym.Env):
         for _ in range(self.task.action_repeat):
             step_reward, success, proprio = self._simulate(action)
             reward += step_reward
-        info = {"success": bool(success), "reward": float(reward)}
+        self.last_success = bool(success)
+        info = {"success": self.last_success, "reward": float(reward)}
         return self._observe(proprio), float(reward), False, False, info
 
     def render(self) -> np.ndarray | None:

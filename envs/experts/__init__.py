@@ -1,5 +1,39 @@
 """Privileged experts (they read simulator state) that make CortexMT's demonstrations.
 
+- MetaWorld: the library's scripted policies, kept successful to the last step
+  (:mod:`cortexmt.envs.experts.metaworld`).
 - DMC: state-based SAC actors, trained by ``cortexmt-train-expert``, shipped as safetensors
   and run with numpy alone (:mod:`cortexmt.envs.experts.dmc`).
+- Adroit: not available yet.
+
+Every expert has ``reset()`` and ``act(backend) -> native action``, where ``backend`` is
+the task's unwrapped CortexMT env.
 """
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+
+
+class Expert(Protocol):
+    def reset(self) -> None: ...
+
+    def act(self, backend) -> np.ndarray: ...
+
+
+def make_expert(task: str) -> Expert:
+    """The shipped expert of ``task`` (a task name or env id)."""
+    from cortexmt.catalogue import get_task
+
+    spec = get_task(task)
+    if spec.benchmark == "metaworld":
+        from cortexmt.envs.experts.metaworld import MetaWorldExpert
+
+        return MetaWorldExpert(spec.name)
+    if spec.benchmark == "dmc":
+        from cortexmt.envs.experts.dmc import DMCExpert
+
+        return DMCExpert(spec.name)
+    raise NotImplementedError(f"no expert for {spec.name} yet (Adroit experts are not built)")

@@ -17,7 +17,6 @@ import csv
 import json
 import os
 import shlex
-import subprocess
 import sys
 import time
 from dataclasses import asdict, dataclass
@@ -31,6 +30,7 @@ from gymnasium.wrappers import TimeLimit
 
 from cortexmt.catalogue import TaskSpec, get_task, select_tasks
 from cortexmt.envs.experts.mlp import SquashedMLP
+from cortexmt.provenance import cortexmt_home, git_commit
 from cortexmt.registration import load_backend
 
 WEIGHTS = Path(__file__).parent / "weights"
@@ -44,10 +44,6 @@ DEFAULT_STEPS = {
     "dmc-cheetah-run": 600_000,
     "dmc-finger-spin": 300_000,
 }
-
-
-def cortexmt_home() -> Path:
-    return Path(os.environ.get("CORTEXMT_HOME", Path.home() / ".cache" / "cortexmt"))
 
 
 def weights_path(task: str) -> Path:
@@ -88,6 +84,9 @@ class DMCExpert:
             )
         self.policy = SquashedMLP.load(path)
 
+    def reset(self) -> None:
+        """The actor is memoryless."""
+
     def act(self, backend: gym.Env) -> np.ndarray:
         return self.policy(backend.unwrapped.state())
 
@@ -127,13 +126,6 @@ def export_actor(model: Any, spec: TaskSpec, card: dict[str, Any]) -> SquashedML
     linears = [m for m in actor.latent_pi if hasattr(m, "weight")] + [actor.mu]
     weights = [(m.weight.detach().numpy().copy(), m.bias.detach().numpy().copy()) for m in linears]
     return SquashedMLP(weights, card)
-
-
-def _git_commit() -> str:
-    out = subprocess.run(
-        ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
-    )
-    return out.stdout.strip() or "unknown"
 
 
 def train(
@@ -192,7 +184,7 @@ def train(
             "steps": model.num_timesteps,
             "config": asdict(config),
             "command": command,
-            "commit": _git_commit(),
+            "commit": git_commit(),
             "observation": "dm-control suite observation dict, flattened in its key order",
         }
         policy = export_actor(model, spec, card)

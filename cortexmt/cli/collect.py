@@ -1,0 +1,69 @@
+"""``cortexmt-collect``: build the expert demonstration datasets (resumable)."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+
+from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE, TaskSpec
+from cortexmt.datasets import DEFAULT_DEMOS, DatasetError, collect
+
+
+def resolve_tasks(selection: Sequence[str]) -> list[TaskSpec]:
+    """``known``, ``unknown``, a benchmark name, or task names / env ids."""
+    specs: list[TaskSpec] = []
+    for item in selection:
+        if item in ("known", "unknown", "adroit", "dmc", "metaworld"):
+            specs.extend(CATALOGUE.select(item))
+        else:
+            specs.append(CATALOGUE.get(item))
+    return list(dict.fromkeys(specs))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cortexmt-collect", description=__doc__)
+    parser.add_argument(
+        "--tasks",
+        nargs="+",
+        default=["known"],
+        help="known | unknown | a benchmark | task names (default: known)",
+    )
+    parser.add_argument(
+        "--demos",
+        type=int,
+        help="episodes per task (default: 25 per known task, 5 per unseen task)",
+    )
+    parser.add_argument("--image-size", type=int, default=DEFAULT_IMAGE_SIZE)
+    parser.add_argument("--workers", type=int, default=1, help="parallel rollout processes")
+    args = parser.parse_args(argv)
+    try:
+        specs = resolve_tasks(args.tasks)
+    except KeyError as error:
+        parser.error(str(error))
+    if args.workers < 1:
+        parser.error(f"--workers must be >= 1, got {args.workers}")
+    command = shlex.join(["cortexmt-collect", *(sys.argv[1:] if argv is None else argv)])
+    print("| task | episodes | new | success at last step | collection s | size MB |")
+    print("|---|---|---|---|---|---|")
+    for spec in specs:
+        demos = args.demos or DEFAULT_DEMOS[spec.split]
+        start = time.perf_counter()
+        try:
+            report = collect(spec.name, demos, args.image_size, args.workers, command=command)
+        except (DatasetError, ValueError, NotImplementedError) as error:
+            print(f"{spec.name}: {error}", file=sys.stderr)
+            return 1
+        print(
+            f"| {spec.name} | {report.episodes} | {report.newly_recorded} | "
+            f"{100 * report.mean_success_at_end:.0f}% | {time.perf_counter() - start:.0f} "
+            f"| {report.size_bytes / 2**20:.1f} |",
+            flush=True,
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,111 @@
+import numpy as np
+import pytest
+
+from cortexmt.catalogue import get_task
+from cortexmt.datasets import (
+    DatasetError,
+    DemoWindows,
+    _write_minari,
+    collect,
+    content_digest,
+    dataset_dir,
+    demo_seeds,
+    load_episodes,
+)
+
+TASK = "metaworld-drawer-open"
+
+
+def fake_episode(seed: int, steps: int, size: int = 8) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {
+        "frames": np.arange(steps + 1, dtype=np.uint8)[:, None, None, None]
+        * np.ones((1, size, size, 3), np.uint8),
+        "proprio": rng.normal(size=(steps + 1, 30)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (steps, 30)).astype(np.float32),
+        "rewards": rng.normal(size=steps),
+        "success": np.arange(steps + 1) > steps // 2,
+        "terminated": np.asarray(False),
+        "seed": np.asarray(seed),
+    }
+
+
+@pytest.fixture
+def fake_dataset(tmp_path):
+    episodes = [fake_episode(0, 5), fake_episode(1, 3)]
+    _write_minari(get_task(TASK), episodes, 8, dataset_dir(TASK, 8, tmp_path), "test")
+    return tmp_path, episodes
+
+
+def test_round_trip_is_lossless(fake_dataset):
+    home, written = fake_dataset
+    read = load_episodes(TASK, 8, home)
+    assert len(read) == 2
+    for original, loaded in zip(written, read, strict=True):
+        for key in ("frames", "proprio", "actions", "rewards", "success", "seed"):
+            np.testing.assert_array_equal(loaded[key], original[key], err_msg=key)
+
+
+def test_standard_minari_reader_opens_it(fake_dataset, monkeypatch):
+    minari = pytest.importorskip("minari")
+    home, _ = fake_dataset
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(home / "datasets"))
+    dataset = minari.load_dataset(f"cortexmt/{TASK}/expert-8px-v0")
+    assert dataset.total_episodes == 2 and dataset.total_steps == 8
+    episode = next(dataset.iterate_episodes())
+    assert episode.observations["frame"].shape == (6, 8, 8, 3)
+
+
+def test_windows_repeat_the_first_frame_and_share_storage(fake_dataset):
+    home, _ = fake_dataset
+    windows = DemoWindows([TASK], 8, home)
+    assert len(windows) == 5 + 3
+    assert len(windows.frames) == 6 + 4  # each frame stored once
+    # frames are filled with their step index, so a window shows which steps it holds
+    steps = [windows[i]["pixels"][:, 0, 0, 0].tolist() for i in range(len(windows))]
+    assert steps[:3] == [[0, 0, 0], [0, 0, 1], [0, 1, 2]]
+    assert steps[5:] == [[0, 0, 0], [0, 0, 1], [0, 1, 2]]  # second episode restarts
+    sample = windows[4]
+    assert sample["action_mask"].sum() == 4 and sample["task_id"] == 0
+    assert windows[np.array([0, 1])]["pixels"].shape == (2, 3, 8, 8, 3)
+
+
+def test_truncated_file_gives_a_clear_error(fake_dataset):
+    home, _ = fake_dataset
+    data_file = dataset_dir(TASK, 8, home) / "data" / "main_data.hdf5"
+    data_file.write_bytes(data_file.read_bytes()[:2000])
+    with pytest.raises(DatasetError, match="main_data.hdf5 is corrupted or truncated"):
+        load_episodes(TASK, 8, home)
+
+
+def test_missing_dataset_says_how_to_build_it(tmp_path):
+    with pytest.raises(DatasetError, match="cortexmt-collect --tasks metaworld-drawer-open"):
+        load_episodes(TASK, 8, tmp_path)
+
+
+def test_demo_seeds_stay_below_validation_and_test():
+    assert demo_seeds(25) == list(range(25))
+    with pytest.raises(ValueError, match="below the validation seeds"):
+        demo_seeds(401)
+
+
+@pytest.mark.slow
+def test_collection_resumes_and_is_deterministic(tmp_path):
+    first, second = tmp_path / "a", tmp_path / "b"
+    # An interrupted run: one episode staged, nothing assembled yet.
+    from cortexmt.datasets import _stage_episode, dataset_id
+
+    staging = first / "staging" / dataset_id(TASK, 16)
+    _stage_episode(TASK, 0, 16, str(staging))
+    report = collect(TASK, 2, image_size=16, home=first, progress=False)
+    assert (report.episodes, report.newly_recorded) == (2, 1)
+    assert not staging.exists()
+    assert report.mean_success_at_end == 1.0
+    again = collect(TASK, 2, image_size=16, home=first, progress=False)
+    assert again.newly_recorded == 0
+    collect(TASK, 2, image_size=16, home=second, progress=False, workers=2)
+    assert content_digest(load_episodes(TASK, 16, first)) == content_digest(
+        load_episodes(TASK, 16, second)
+    )
+    with pytest.raises(DatasetError, match="delete it to rebuild"):
+        collect(TASK, 3, image_size=16, home=first, progress=False)
