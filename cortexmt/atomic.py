@@ -12,7 +12,10 @@ def write_atomically(path: str | Path, write: Callable[[str], object]) -> Path:
     """Calls ``write(temporary_path)`` in ``path``'s folder, then renames it to ``path``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    # The temporary keeps the target's extension: some writers pick a format from it.
+    handle, temporary = tempfile.mkstemp(
+        prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent
+    )
     os.close(handle)
     try:
         write(temporary)

@@ -189,6 +189,14 @@ class Catalogue:
             raise ValueError(f"unknown tags {sorted(unknown)}; tags in use: {sorted(every_tag)}")
         return [spec for spec in self if set(tags) <= spec.tags]
 
+    def resolve(self, selection: Iterable[str]) -> list[TaskSpec]:
+        """Tasks from a command line: tags (``known``, ``dmc``, ...) or names / env ids."""
+        every_tag = set().union(*(spec.tags for spec in self))
+        specs: list[TaskSpec] = []
+        for item in selection:
+            specs.extend(self.select(item) if item in every_tag else [self.get(item)])
+        return list(dict.fromkeys(specs))
+
     def index(self, name: str, among: Iterable[TaskSpec] | None = None) -> int:
         """Position of a task among ``among`` (default: the known tasks): its embedding row."""
         names = [spec.name for spec in (self.select("known") if among is None else among)]

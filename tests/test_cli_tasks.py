@@ -25,7 +25,7 @@ def test_contact_sheet(tmp_path, capsys):
     assert image.size == (7 * 24, 24 + 24)  # one row of 5 tiles, label strip below
     tile = np.asarray(image)[:24, :24].reshape(-1, 3)
     assert len(np.unique(tile, axis=0)) > 10  # a real picture, not a blank tile
-    assert not list(tmp_path.glob(".*.tmp"))
+    assert not list(tmp_path.glob(".*.tmp*"))
 
 
 @pytest.mark.parametrize("argv", [["--render", "sheet.jpg"], ["--size", "2"]])

@@ -8,19 +8,8 @@ import sys
 import time
 from collections.abc import Sequence
 
-from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE, TaskSpec
+from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE
 from cortexmt.datasets import DEFAULT_DEMOS, DatasetError, collect
-
-
-def resolve_tasks(selection: Sequence[str]) -> list[TaskSpec]:
-    """``known``, ``unknown``, a benchmark name, or task names / env ids."""
-    specs: list[TaskSpec] = []
-    for item in selection:
-        if item in ("known", "unknown", "adroit", "dmc", "metaworld"):
-            specs.extend(CATALOGUE.select(item))
-        else:
-            specs.append(CATALOGUE.get(item))
-    return list(dict.fromkeys(specs))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -40,7 +29,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--workers", type=int, default=1, help="parallel rollout processes")
     args = parser.parse_args(argv)
     try:
-        specs = resolve_tasks(args.tasks)
+        specs = CATALOGUE.resolve(args.tasks)
     except KeyError as error:
         parser.error(str(error))
     if args.workers < 1:

@@ -1,0 +1,114 @@
+"""The agent interface, and the registry that finds agents by name.
+
+Agents are found through the ``cortexmt.agents`` entry-point group, so a third-party
+package registers one exactly as CortexMT registers its own::
+
+    [project.entry-points."cortexmt.agents"]
+    my-agent = "my_package.agent:MyAgent"
+
+The entry point names a callable (usually the class) taking ``checkpoint=None`` and
+returning an :class:`Agent`. Nothing is imported until an agent is asked for.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint, entry_points
+from typing import Any, ClassVar
+
+import numpy as np
+
+from cortexmt.catalogue import CATALOGUE, TaskSpec
+
+ENTRY_POINT_GROUP = "cortexmt.agents"
+
+
+@dataclass(frozen=True)
+class TaskInfo:
+    """What an agent is told about the task it is about to act in."""
+
+    spec: TaskSpec
+    #: Position among the 12 known tasks (a task-embedding row), ``None`` for unseen tasks.
+    known_index: int | None
+
+    @classmethod
+    def of(cls, task: str) -> TaskInfo:
+        spec = CATALOGUE.get(task)
+        index = CATALOGUE.index(spec.name) if spec.split == "known" else None
+        return cls(spec, index)
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def action_mask(self) -> np.ndarray:
+        return np.asarray(self.spec.action_mask)
+
+
+class Agent(ABC):
+    """A policy the harness can score.
+
+    The harness runs episodes of one task in lockstep batches (every CortexMT episode of a
+    task has the same length): ``reset`` starts a batch, ``act`` is called once per step
+    with the batch's observations stacked on a leading axis.
+    """
+
+    #: Whether ``act`` reads ``pixels``; the harness skips rendering for agents that do not.
+    needs_pixels: ClassVar[bool] = True
+    #: Whether the agent reads simulator state (its results are upper bounds, not entries).
+    privileged: ClassVar[bool] = False
+
+    @abstractmethod
+    def reset(
+        self, task: TaskInfo, seeds: Sequence[int], simulators: Sequence[Any] | None = None
+    ) -> None:
+        """Starts a batch of episodes of ``task``, one per reset seed in ``seeds``.
+
+        Everything an agent's actions depend on must be set here, so that an episode's
+        score does not depend on which batches ran before it. ``simulators`` (the
+        unwrapped backends, one per episode) is given to privileged agents only.
+        """
+
+    @abstractmethod
+    def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
+        """Actions of shape ``(batch, 30)`` in [-1, 1] for observations stacked per batch."""
+
+    def adapt(self, demonstrations: Any) -> None:
+        """Few-shot setting: adapt to an unseen task from its demonstrations."""
+        raise NotImplementedError(f"{type(self).__name__} cannot adapt to new tasks")
+
+    def config(self) -> dict[str, Any]:
+        """What identifies this agent's configuration in a results file."""
+        return {}
+
+
+def _entry_points() -> dict[str, EntryPoint]:
+    found: dict[str, EntryPoint] = {}
+    for point in entry_points(group=ENTRY_POINT_GROUP):
+        if point.name in found and found[point.name].value != point.value:
+            raise RuntimeError(
+                f"two packages register agent {point.name!r}: "
+                f"{found[point.name].value} and {point.value}"
+            )
+        found[point.name] = point
+    return found
+
+
+def list_agents() -> list[str]:
+    return sorted(_entry_points())
+
+
+def load_agent(name: str, checkpoint: str | None = None) -> Agent:
+    """Instantiates the agent registered as ``name``."""
+    points = _entry_points()
+    if name not in points:
+        raise KeyError(
+            f"no agent named {name!r}; registered agents: {', '.join(sorted(points)) or 'none'}"
+        )
+    agent = points[name].load()(checkpoint=checkpoint)
+    if not isinstance(agent, Agent):
+        raise TypeError(f"agent {name!r} ({points[name].value}) did not return a cortexmt Agent")
+    return agent

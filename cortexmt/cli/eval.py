@@ -1,0 +1,83 @@
+"""``cortexmt-eval``: score a registered agent on the CortexMT tasks."""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Sequence
+
+from cortexmt.agents import list_agents
+from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE
+from cortexmt.evaluation import EvalConfig, EvaluationError, evaluate
+
+
+def results_table(results: dict) -> str:
+    lines = ["| task | score | std | any-step success |", "|---|---|---|---|"]
+    for task, entry in results["tasks"].items():
+        lines.append(
+            f"| {task} | {entry['mean']:.1f} | {entry['std']:.1f} | {entry['success_any']:.0f}% |"
+        )
+    for name, value in results["aggregates"].items():
+        lines.append(f"| **{name}** | **{value:.1f}** | | |")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="cortexmt-eval", description=__doc__)
+    parser.add_argument("--list-agents", action="store_true", help="list registered agents")
+    parser.add_argument("--agent", help="a registered agent name")
+    parser.add_argument("--checkpoint", help="the agent's checkpoint file, if it takes one")
+    parser.add_argument(
+        "--tasks",
+        nargs="+",
+        default=["known"],
+        help="known | unknown | a benchmark | task names (default: known)",
+    )
+    parser.add_argument(
+        "--split",
+        choices=["val", "test"],
+        default="test",
+        help="val: seeds 400+i, test: seeds 500+i (default: test)",
+    )
+    parser.add_argument("--episodes", type=int, default=100, help="episodes per task (default 100)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    parser.add_argument("--batch-size", type=int, default=10, help="episodes per lockstep batch")
+    parser.add_argument("--image-size", type=int, default=DEFAULT_IMAGE_SIZE)
+    parser.add_argument("--out", help="results JSON (default: results/<agent>-<split>.json)")
+    parser.add_argument("--video", metavar="DIR", help="write each task's first episode as mp4")
+    args = parser.parse_args(argv)
+    if args.list_agents:
+        print("\n".join(list_agents()))
+        return 0
+    if args.agent is None:
+        parser.error("--agent is required (see --list-agents)")
+    try:
+        tasks = tuple(spec.name for spec in CATALOGUE.resolve(args.tasks))
+        config = EvalConfig(
+            agent=args.agent,
+            tasks=tasks,
+            split=args.split,
+            episodes=args.episodes,
+            checkpoint=args.checkpoint,
+            workers=args.workers,
+            batch_size=args.batch_size,
+            image_size=args.image_size,
+            video_dir=args.video,
+            command=shlex.join(["cortexmt-eval", *(sys.argv[1:] if argv is None else argv)]),
+        )
+    except (KeyError, ValueError) as error:
+        parser.error(str(error))
+    out = args.out or f"results/{args.agent}-{args.split}.json"
+    try:
+        results = evaluate(config, out)
+    except (EvaluationError, KeyError) as error:
+        print(f"cortexmt-eval: {error}", file=sys.stderr)
+        return 1
+    print(results_table(results))
+    print(f"\nresults written to {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

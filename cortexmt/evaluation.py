@@ -1,0 +1,311 @@
+"""The evaluation harness: any registered agent, scored the same way on the same episodes.
+
+Episodes are fixed by split and index (validation seeds 400+i, test seeds 500+i) and run
+in fixed lockstep batches of one task, so a score never depends on scheduling. Finished
+batches are journalled (one JSON line each, flushed) next to the output file; an
+interrupted run picks up from the journal and never recomputes a finished episode.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import platform
+import time
+from collections.abc import Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from datetime import UTC, datetime
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cortexmt.agents import Agent, TaskInfo, load_agent
+from cortexmt.atomic import write_atomically
+from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, DEFAULT_IMAGE_SIZE
+from cortexmt.metrics import aggregates, episode_score
+from cortexmt.provenance import git_commit
+
+SCHEMA_VERSION = 1
+FIRST_SEED = {"val": 400, "test": 500}
+
+
+class EvaluationError(RuntimeError):
+    """An agent misbehaved; the run stops rather than score a broken episode."""
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    agent: str
+    tasks: tuple[str, ...]
+    split: str = "test"
+    episodes: int = 100
+    checkpoint: str | None = None
+    workers: int = 1
+    batch_size: int = 10
+    image_size: int = DEFAULT_IMAGE_SIZE
+    video_dir: str | None = None
+    command: str = ""
+
+    def __post_init__(self) -> None:
+        if self.split not in FIRST_SEED:
+            raise ValueError(f"split must be one of {sorted(FIRST_SEED)}, got {self.split!r}")
+        if not 0 < self.episodes <= 100:
+            raise ValueError(
+                f"episodes must be in 1..100 (seeds stay in the split), got {self.episodes}"
+            )
+        if self.workers < 1 or self.batch_size < 1:
+            raise ValueError("workers and batch_size must be >= 1")
+        for task in self.tasks:
+            CATALOGUE.get(task)
+
+    def batches(self) -> list[tuple[str, tuple[int, ...]]]:
+        """The fixed (task, seeds) batches of this run."""
+        first = FIRST_SEED[self.split]
+        seeds = [first + i for i in range(self.episodes)]
+        return [
+            (task, tuple(seeds[i : i + self.batch_size]))
+            for task in self.tasks
+            for i in range(0, len(seeds), self.batch_size)
+        ]
+
+    def fingerprint(self) -> dict[str, Any]:
+        """What a resumed run must share with the interrupted one."""
+        keys = ("agent", "tasks", "split", "episodes", "checkpoint", "batch_size", "image_size")
+        return {
+            k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items() if k in keys
+        }
+
+
+# --- one batch, in whichever process runs it ------------------------------------------
+
+_AGENTS: dict[tuple[str, str | None], Agent] = {}
+
+
+def _agent(name: str, checkpoint: str | None) -> Agent:
+    key = (name, checkpoint)
+    if key not in _AGENTS:
+        _AGENTS[key] = load_agent(name, checkpoint)
+    return _AGENTS[key]
+
+
+def check_actions(actions: Any, batch: int, agent: str, task: str, step: int) -> np.ndarray:
+    array = np.asarray(actions, dtype=np.float64)
+    where = f"agent {agent!r} on {task}, step {step}"
+    if array.shape != (batch, ACTION_SIZE):
+        raise EvaluationError(
+            f"{where}: actions of shape {array.shape}, expected {(batch, ACTION_SIZE)}"
+        )
+    if not np.all(np.isfinite(array)):
+        raise EvaluationError(f"{where}: non-finite actions")
+    return array
+
+
+def run_batch(
+    agent_name: str,
+    checkpoint: str | None,
+    task: str,
+    seeds: Sequence[int],
+    image_size: int,
+    video_path: str | None = None,
+) -> list[dict[str, Any]]:
+    """Plays one lockstep batch of episodes; returns one record per episode.
+
+    With ``video_path``, the batch's first episode is also written there as an mp4.
+    """
+    import gymnasium as gym
+
+    agent = _agent(agent_name, checkpoint)
+    info = TaskInfo.of(task)
+    spec = info.spec
+    record_video = video_path is not None
+    envs = [
+        gym.make(
+            spec.env_id,
+            image_size=image_size,
+            pixels=agent.needs_pixels,
+            render_mode="rgb_array" if record_video and i == 0 else None,
+        )
+        for i in range(len(seeds))
+    ]
+    try:
+        observations = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds, strict=True)]
+        simulators = [env.unwrapped for env in envs] if agent.privileged else None
+        agent.reset(info, list(seeds), simulators)
+        rewards = np.zeros((len(envs), spec.horizon))
+        successes = np.zeros((len(envs), spec.horizon), dtype=bool)
+        frames = [envs[0].render()] if record_video else []
+        for step in range(spec.horizon):
+            batch = {key: np.stack([o[key] for o in observations]) for key in observations[0]}
+            actions = check_actions(agent.act(batch), len(envs), agent_name, task, step)
+            for row, env in enumerate(envs):
+                observation, reward, _, _, step_info = env.step(actions[row])
+                observations[row] = observation
+                rewards[row, step] = reward
+                successes[row, step] = step_info["success"]
+            if record_video:
+                frames.append(envs[0].render())
+        if record_video:
+            _write_video(Path(video_path), frames, envs[0])
+    finally:
+        for env in envs:
+            env.close()
+    return [
+        {
+            "seed": int(seed),
+            "score": episode_score(spec.metric, list(rewards[row]), list(successes[row])),
+            "return": float(rewards[row].sum()),
+            "success_last": bool(successes[row, -1]),
+            "success_any": bool(successes[row].any()),
+        }
+        for row, seed in enumerate(seeds)
+    ]
+
+
+def _write_video(path: Path, frames: list[np.ndarray], env) -> None:
+    import imageio.v2 as imageio
+
+    fps = env.unwrapped.metadata.get("render_fps", 20)
+
+    def write(temporary: str) -> None:
+        imageio.mimsave(temporary, frames, fps=fps, format="FFMPEG")
+
+    write_atomically(path, write)
+
+
+# --- the run --------------------------------------------------------------------------
+
+
+@dataclass
+class Journal:
+    """Finished batches, one JSON line each, so that an interrupted run loses nothing."""
+
+    path: Path
+    fingerprint: dict[str, Any]
+    done: dict[tuple[str, tuple[int, ...]], list[dict]] = field(default_factory=dict)
+
+    def open(self) -> Journal:
+        if self.path.exists():
+            lines = self.path.read_text().splitlines()
+            header = json.loads(lines[0]) if lines else {}
+            if header.get("fingerprint") != self.fingerprint:
+                raise EvaluationError(
+                    f"{self.path} belongs to a different run ({header.get('fingerprint')}); "
+                    "delete it or choose another --out"
+                )
+            for line in lines[1:]:
+                try:
+                    entry = json.loads(line)
+                except json.JSONDecodeError:
+                    break  # a line cut by the interruption: that batch runs again
+                self.done[(entry["task"], tuple(entry["seeds"]))] = entry["episodes"]
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self.path.write_text(json.dumps({"fingerprint": self.fingerprint}) + "\n")
+        return self
+
+    def add(self, task: str, seeds: tuple[int, ...], episodes: list[dict]) -> None:
+        self.done[(task, seeds)] = episodes
+        with open(self.path, "a") as handle:
+            handle.write(
+                json.dumps({"task": task, "seeds": list(seeds), "episodes": episodes}) + "\n"
+            )
+            handle.flush()
+            os.fsync(handle.fileno())
+
+
+def _run_batches(config: EvalConfig, pending) -> Iterator[tuple[str, tuple[int, ...], list[dict]]]:
+    first = FIRST_SEED[config.split]
+
+    def video(task: str, seeds: tuple[int, ...]) -> str | None:
+        if config.video_dir is None or seeds[0] != first:
+            return None  # one video per task: its first episode
+        return str(Path(config.video_dir) / f"{config.agent}_{task}_seed{first}.mp4")
+
+    arguments = [
+        (config.agent, config.checkpoint, task, seeds, config.image_size, video(task, seeds))
+        for task, seeds in pending
+    ]
+    if config.workers == 1:
+        for args in arguments:
+            yield args[2], args[3], run_batch(*args)
+        return
+    # Fresh processes: GL contexts and simulators must not be forked.
+    with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn")) as pool:
+        futures = {pool.submit(run_batch, *args): args for args in arguments}
+        for future in as_completed(futures):
+            args = futures[future]
+            yield args[2], args[3], future.result()
+
+
+def evaluate(config: EvalConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
+    """Runs (or resumes) an evaluation and writes its results file; returns the results."""
+    from tqdm import tqdm
+
+    out = Path(out)
+    journal = Journal(out.with_name(out.name + ".partial.jsonl"), config.fingerprint()).open()
+    agent = load_agent(config.agent, config.checkpoint)  # fail early on a bad name
+    batches = config.batches()
+    pending = [b for b in batches if b not in journal.done]
+    started = time.time()
+    total = len(config.tasks) * config.episodes
+    with tqdm(
+        total=total,
+        initial=total - sum(len(s) for _, s in pending),
+        unit="ep",
+        desc=config.agent,
+        disable=not progress,
+    ) as bar:
+        for task, seeds, episodes in _run_batches(config, pending):
+            journal.add(task, seeds, episodes)
+            bar.update(len(seeds))
+    results = _results(
+        config, agent, [(b, journal.done[b]) for b in batches], time.time() - started
+    )
+    write_atomically(
+        out, lambda temporary: Path(temporary).write_text(json.dumps(results, indent=1) + "\n")
+    )
+    journal.path.unlink()
+    return results
+
+
+def _results(config: EvalConfig, agent: Agent, batches, wall_time: float) -> dict[str, Any]:
+    tasks: dict[str, dict[str, Any]] = {}
+    for (task, _), episodes in batches:
+        tasks.setdefault(task, {"episodes": []})["episodes"].extend(episodes)
+    for entry in tasks.values():
+        scores = [e["score"] for e in entry["episodes"]]
+        entry["mean"], entry["std"] = float(np.mean(scores)), float(np.std(scores))
+        entry["success_any"] = 100.0 * float(np.mean([e["success_any"] for e in entry["episodes"]]))
+    checkpoint = None
+    if config.checkpoint is not None:
+        digest = hashlib.sha256(Path(config.checkpoint).read_bytes()).hexdigest()
+        checkpoint = {"path": config.checkpoint, "sha256": digest}
+    return {
+        "schema_version": SCHEMA_VERSION,
+        "agent": config.agent,
+        "privileged": agent.privileged,
+        "needs_pixels": agent.needs_pixels,
+        "config": agent.config(),
+        "checkpoint": checkpoint,
+        "commit": git_commit(),
+        "command": config.command,
+        "split": config.split,
+        "first_seed": FIRST_SEED[config.split],
+        "episodes_per_task": config.episodes,
+        "image_size": config.image_size,
+        "tasks": tasks,
+        "aggregates": aggregates({name: entry["mean"] for name, entry in tasks.items()}),
+        "hardware": {
+            "machine": platform.machine(),
+            "processor": platform.processor() or "unknown",
+            "cpus": os.cpu_count(),
+            "python": platform.python_version(),
+            "workers": config.workers,
+        },
+        "wall_time_s": round(wall_time, 1),
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+    }

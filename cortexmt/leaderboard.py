@@ -1,0 +1,258 @@
+"""Leaderboard tooling: validate submissions, render the table and the per-task chart.
+
+A submission is a results file from ``cortexmt-eval`` placed at
+``leaderboard/submissions/<agent>/<run>.json``. Validation only reads JSON: nothing in a
+submission is ever imported or executed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cortexmt.catalogue import BENCHMARKS, CATALOGUE
+from cortexmt.metrics import aggregates
+
+TOLERANCE = 1e-6
+KNOWN = frozenset(s.name for s in CATALOGUE.select("known"))
+UNKNOWN = frozenset(s.name for s in CATALOGUE.select("unknown"))
+
+
+class SubmissionError(ValueError):
+    """A submission breaks a rule; the message names the file and the field."""
+
+
+@dataclass(frozen=True)
+class Submission:
+    path: Path
+    run: str
+    data: dict[str, Any]
+
+
+def _reject_duplicates(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    keys = [k for k, _ in pairs]
+    duplicates = sorted({k for k in keys if keys.count(k) > 1})
+    if duplicates:
+        raise ValueError(f"duplicate keys {duplicates}")
+    return dict(pairs)
+
+
+def _reject_constant(name: str) -> float:
+    raise ValueError(f"{name} is not a number JSON allows")
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    try:
+        data = json.loads(
+            path.read_text(), object_pairs_hook=_reject_duplicates, parse_constant=_reject_constant
+        )
+    except (OSError, UnicodeDecodeError, ValueError) as error:
+        raise SubmissionError(f"{path}: not valid JSON ({error})") from None
+    if not isinstance(data, dict):
+        raise SubmissionError(f"{path}: expected a JSON object at the top level")
+    return data
+
+
+def validate(path: Path, schema: dict[str, Any]) -> Submission:
+    """Checks one submission; raises :class:`SubmissionError` on the first broken rule."""
+    import jsonschema
+
+    data = read_json(path)
+    errors = sorted(
+        jsonschema.Draft202012Validator(schema).iter_errors(data), key=lambda e: list(e.path)
+    )
+    if errors:
+        where = "/".join(str(p) for p in errors[0].path) or "(top level)"
+        raise SubmissionError(f"{path}: field {where}: {errors[0].message}")
+    if path.parent.name != data["agent"]:
+        raise SubmissionError(
+            f"{path}: field agent: {data['agent']!r} must match its folder {path.parent.name!r}"
+        )
+    _check_tasks(path, data)
+    _check_numbers(path, data)
+    return Submission(path, path.stem, data)
+
+
+def _check_tasks(path: Path, data: dict[str, Any]) -> None:
+    tasks = set(data["tasks"])
+    unknown_names = sorted(tasks - KNOWN - UNKNOWN)
+    if unknown_names:
+        raise SubmissionError(f"{path}: field tasks: not CortexMT tasks: {unknown_names}")
+    if tasks not in (KNOWN, UNKNOWN, KNOWN | UNKNOWN):
+        missing = sorted((KNOWN if tasks & KNOWN else UNKNOWN) - tasks)
+        raise SubmissionError(
+            f"{path}: field tasks: a submission covers all 12 known tasks and/or all 15 "
+            f"unseen tasks; missing {missing}"
+        )
+    expected = [data["first_seed"] + i for i in range(data["episodes_per_task"])]
+    for name, entry in data["tasks"].items():
+        seeds = [e["seed"] for e in entry["episodes"]]
+        if len(seeds) != data["episodes_per_task"]:
+            raise SubmissionError(
+                f"{path}: field tasks/{name}/episodes: {len(seeds)} episodes, "
+                f"episodes_per_task says {data['episodes_per_task']}"
+            )
+        if seeds != expected:
+            raise SubmissionError(
+                f"{path}: field tasks/{name}/episodes: seeds must be {expected[0]}.."
+                f"{expected[-1]} in order (split {data['split']})"
+            )
+
+
+def _close(a: float, b: float) -> bool:
+    return math.isclose(a, b, rel_tol=TOLERANCE, abs_tol=TOLERANCE)
+
+
+def _check_numbers(path: Path, data: dict[str, Any]) -> None:
+    for name, entry in data["tasks"].items():
+        scores = [e["score"] for e in entry["episodes"]]
+        any_rate = 100.0 * float(np.mean([e["success_any"] for e in entry["episodes"]]))
+        for field, value in (
+            ("mean", np.mean(scores)),
+            ("std", np.std(scores)),
+            ("success_any", any_rate),
+        ):
+            if not _close(entry[field], float(value)):
+                raise SubmissionError(
+                    f"{path}: field tasks/{name}/{field}: {entry[field]} does not recompute "
+                    f"from the episodes ({float(value)})"
+                )
+    expected = aggregates({n: e["mean"] for n, e in data["tasks"].items()})
+    if set(expected) != set(data["aggregates"]):
+        raise SubmissionError(
+            f"{path}: field aggregates: expected keys {sorted(expected)}, "
+            f"got {sorted(data['aggregates'])}"
+        )
+    for key, value in expected.items():
+        if not _close(data["aggregates"][key], value):
+            raise SubmissionError(
+                f"{path}: field aggregates/{key}: {data['aggregates'][key]} does not recompute "
+                f"from the task means ({value})"
+            )
+
+
+def submissions(root: Path) -> list[Path]:
+    return sorted((root / "submissions").glob("*/*.json"))
+
+
+def validate_all(root: Path) -> list[Submission]:
+    schema = read_json(root / "schema.json")
+    return [validate(path, schema) for path in submissions(root)]
+
+
+# --- rendering ------------------------------------------------------------------------
+
+_BENCHMARK_TITLES = {"adroit": "Adroit", "dmc": "DMC", "metaworld": "MetaWorld"}
+
+
+def _cell(value: float | None) -> str:
+    return "—" if value is None else f"{value:.1f}"
+
+
+def _agent_label(s: Submission) -> str:
+    mark = " †" if s.data["privileged"] else ""
+    return f"{s.data['agent']}{mark}"
+
+
+def render_readme(entries: Iterable[Submission]) -> str:
+    entries = sorted(entries, key=lambda s: (s.data["privileged"], s.data["agent"], s.run))
+    known = [s for s in entries if set(s.data["tasks"]) >= KNOWN]
+    few_shot = [s for s in entries if set(s.data["tasks"]) >= UNKNOWN]
+    lines = [
+        "# CortexMT leaderboard",
+        "",
+        "<!-- Generated by `cortexmt-leaderboard render`; edit the submissions, not this file. -->",
+        "",
+        "Scores are 0-100 per task (DMC: return / 10; Adroit: success on more than 20 (pen) or",
+        "25 (relocate) steps; MetaWorld: success at the last step), averaged over each run's",
+        "episodes. Validation episodes use reset seeds 400+i, test episodes 500+i.",
+        "**†** marks privileged agents, which read simulator state: their scores are upper",
+        "bounds for reference, not entries. Every row links to its results file, which records",
+        "the command, commit, seeds, per-episode scores and hardware.",
+        "",
+        "## Known tasks (multi-task setting)",
+        "",
+        "| agent | run | split | episodes/task | Adroit | DMC | MetaWorld | Benchmarks avg | "
+        "Tasks avg | hardware |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for s in known:
+        a, hw = s.data["aggregates"], s.data["hardware"]
+        cells = " | ".join(_cell(a.get(b)) for b in BENCHMARKS)
+        lines.append(
+            f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
+            f"{s.data['split']} | {s.data['episodes_per_task']} | {cells} | "
+            f"{_cell(a.get('benchmarks_avg'))} | **{_cell(a.get('tasks_avg'))}** | "
+            f"{hw.get('cpus', '?')} CPUs, {hw.get('workers', '?')} workers |"
+        )
+    if not known:
+        lines.append("| (no submissions yet) | | | | | | | | | |")
+    lines += [
+        "",
+        "## Unseen tasks (few-shot setting)",
+        "",
+        "| agent | run | split | episodes/task | few-shot mean (15 tasks) |",
+        "|---|---|---|---|---|",
+    ]
+    for s in few_shot:
+        lines.append(
+            f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
+            f"{s.data['split']} | {s.data['episodes_per_task']} | "
+            f"**{_cell(s.data['aggregates'].get('few_shot_mean'))}** |"
+        )
+    if not few_shot:
+        lines.append("| (no submissions yet) | | | | |")
+    lines += ["", "## Per task", "", "![Per-task scores](per_task.png)", ""]
+    return "\n".join(lines)
+
+
+def render_chart(entries: Iterable[Submission], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cortexmt.atomic import write_atomically
+
+    entries = list(entries)
+    names = [s.name for s in CATALOGUE if any(s.name in e.data["tasks"] for e in entries)]
+    figure, axis = plt.subplots(figsize=(max(8, 0.45 * len(names) * max(1, len(entries))), 4))
+    width = 0.8 / max(1, len(entries))
+    for k, entry in enumerate(entries):
+        values = [entry.data["tasks"].get(n, {}).get("mean", np.nan) for n in names]
+        axis.bar(
+            np.arange(len(names)) + k * width,
+            values,
+            width,
+            label=f"{_agent_label(entry)} ({entry.run})",
+        )
+    axis.set_xticks(
+        np.arange(len(names)) + 0.4 - width / 2, names, rotation=70, ha="right", fontsize=7
+    )
+    axis.set_ylabel("score (0-100)")
+    axis.set_ylim(0, 105)
+    if entries:
+        axis.legend(fontsize=7)
+    figure.tight_layout()
+    write_atomically(path, lambda temporary: figure.savefig(temporary, dpi=110, format="png"))
+    plt.close(figure)
+
+
+def render(root: Path, check: bool = False) -> bool:
+    """Regenerates ``README.md`` and the chart; with ``check``, only says if README is stale."""
+    entries = validate_all(root)
+    text = render_readme(entries)
+    readme = root / "README.md"
+    if check:
+        return readme.exists() and readme.read_text() == text
+    from cortexmt.atomic import write_atomically
+
+    write_atomically(readme, lambda temporary: Path(temporary).write_text(text))
+    render_chart(entries, root / "per_task.png")
+    return True

@@ -1,0 +1,49 @@
+"""Episode scores (0-100) and the paper's aggregates, computed in one place.
+
+The harness scores episodes with :func:`episode_score`; the leaderboard validator
+recomputes every aggregate with :func:`aggregates` from the per-episode scores.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from cortexmt.catalogue import BENCHMARKS, CATALOGUE, Metric
+
+
+def episode_score(metric: Metric, rewards: Sequence[float], successes: Sequence[bool]) -> float:
+    """Scores one episode from its per-step rewards and ``success`` flags."""
+    if len(rewards) != len(successes) or not rewards:
+        raise ValueError("an episode needs as many rewards as success flags, at least one")
+    if metric.kind == "last_step_success":
+        return 100.0 * bool(successes[-1])
+    if metric.kind == "success_steps":
+        return 100.0 * (int(np.sum(successes)) > metric.min_success_steps)
+    return float(np.sum(rewards)) / metric.return_divisor
+
+
+def aggregates(task_means: Mapping[str, float]) -> dict[str, float]:
+    """Per-benchmark means, "Benchmarks avg", "Tasks avg" and the few-shot mean.
+
+    Each aggregate is present only when every task it averages is in ``task_means``.
+    """
+    result: dict[str, float] = {}
+    known = [s.name for s in CATALOGUE.select("known")]
+    for benchmark in BENCHMARKS:
+        names = [s.name for s in CATALOGUE.select(benchmark, "known")]
+        if all(n in task_means for n in names):
+            result[benchmark] = _mean(task_means[n] for n in names)
+    if all(b in result for b in BENCHMARKS):
+        result["benchmarks_avg"] = _mean(result[b] for b in BENCHMARKS)
+    if all(n in task_means for n in known):
+        result["tasks_avg"] = _mean(task_means[n] for n in known)
+    unknown = [s.name for s in CATALOGUE.select("unknown")]
+    if all(n in task_means for n in unknown):
+        result["few_shot_mean"] = _mean(task_means[n] for n in unknown)
+    return result
+
+
+def _mean(values) -> float:
+    return float(np.mean(list(values)))
