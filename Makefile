@@ -27,6 +27,8 @@ demo: venv
 
 test: venv
 	$(BIN)/ruff check cortexmt envs policies tests benchmarks
+	$(BIN)/cortexmt-leaderboard validate
+	$(BIN)/cortexmt-leaderboard render --check
 	$(BIN)/pytest -q
 
 bench: venv

@@ -248,6 +248,8 @@ def evaluate(config: EvalConfig, out: str | Path, progress: bool = True) -> dict
     out = Path(out)
     journal = Journal(out.with_name(out.name + ".partial.jsonl"), config.fingerprint()).open()
     agent = load_agent(config.agent, config.checkpoint)  # fail early on a bad name
+    _AGENTS.clear()
+    _AGENTS[(config.agent, config.checkpoint)] = agent  # in-process batches reuse it
     batches = config.batches()
     pending = [b for b in batches if b not in journal.done]
     started = time.time()

@@ -4,7 +4,9 @@
   (:mod:`cortexmt.envs.experts.metaworld`).
 - DMC: state-based SAC actors, trained by ``cortexmt-train-expert``, shipped as safetensors
   and run with numpy alone (:mod:`cortexmt.envs.experts.dmc`).
-- Adroit: not available yet.
+- Adroit relocate: a phased scripted controller (reach, descend, grasp, carry) driving
+  the palm by damped least squares (:mod:`cortexmt.envs.experts.adroit`).
+- Adroit pen: not available yet.
 
 Every expert has ``reset()`` and ``act(backend) -> native action``, where ``backend`` is
 the task's unwrapped CortexMT env.
@@ -36,4 +38,8 @@ def make_expert(task: str) -> Expert:
         from cortexmt.envs.experts.dmc import DMCExpert
 
         return DMCExpert(spec.name)
-    raise NotImplementedError(f"no expert for {spec.name} yet (Adroit experts are not built)")
+    if spec.name == "adroit-relocate":
+        from cortexmt.envs.experts.adroit import RelocateExpert
+
+        return RelocateExpert(spec.name)
+    raise NotImplementedError(f"no expert for {spec.name} yet (the Adroit pen expert is not built)")

@@ -1,0 +1,167 @@
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cortexmt.catalogue import CATALOGUE
+from cortexmt.cli.leaderboard import main
+from cortexmt.leaderboard import SubmissionError, render, validate, validate_all
+from cortexmt.metrics import aggregates
+
+SCHEMA = Path(__file__).parents[1] / "leaderboard" / "schema.json"
+
+
+def results(agent="demo", tags=("known",), episodes=3, privileged=False) -> dict:
+    rng = np.random.default_rng(0)
+    tasks = {}
+    for spec in [s for tag in tags for s in CATALOGUE.select(tag)]:
+        eps = [
+            {
+                "seed": 500 + i,
+                "score": float(rng.choice([0.0, 100.0])),
+                "return": 1.0,
+                "success_last": False,
+                "success_any": bool(i % 2),
+            }
+            for i in range(episodes)
+        ]
+        scores = [e["score"] for e in eps]
+        tasks[spec.name] = {
+            "episodes": eps,
+            "mean": float(np.mean(scores)),
+            "std": float(np.std(scores)),
+            "success_any": 100.0 * float(np.mean([e["success_any"] for e in eps])),
+        }
+    return {
+        "schema_version": 1,
+        "agent": agent,
+        "privileged": privileged,
+        "needs_pixels": True,
+        "config": {},
+        "checkpoint": None,
+        "commit": "abc",
+        "command": "cortexmt-eval --agent demo",
+        "split": "test",
+        "first_seed": 500,
+        "episodes_per_task": episodes,
+        "image_size": 96,
+        "tasks": tasks,
+        "aggregates": aggregates({n: t["mean"] for n, t in tasks.items()}),
+        "hardware": {"cpus": 2, "workers": 1},
+        "wall_time_s": 1.0,
+        "created": "2026-12-14",
+    }
+
+
+@pytest.fixture
+def board(tmp_path):
+    root = tmp_path / "leaderboard"
+    (root / "submissions").mkdir(parents=True)
+    shutil.copy(SCHEMA, root / "schema.json")
+    return root
+
+
+def write(root, data, agent="demo", run="run", text=None) -> Path:
+    path = root / "submissions" / agent / f"{run}.json"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text if text is not None else json.dumps(data))
+    return path
+
+
+def schema():
+    return json.loads(SCHEMA.read_text())
+
+
+def test_a_real_shaped_submission_is_valid(board):
+    path = write(board, results())
+    submission = validate(path, schema())
+    assert submission.run == "run" and submission.data["aggregates"]["tasks_avg"] >= 0
+
+
+def _broken(change):
+    data = results()
+    change(data)
+    return data
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda d: d.pop("commit"), "'commit' is a required property"),
+        (lambda d: d.update(split="train"), "field split"),
+        (lambda d: d["tasks"].pop("adroit-pen"), r"missing \['adroit-pen'\]"),
+        (lambda d: d["tasks"].update({"atari-pong": d["tasks"]["adroit-pen"]}), "not CortexMT"),
+        (
+            lambda d: d["tasks"]["dmc-walker-walk"]["episodes"].pop(),
+            "2 episodes, episodes_per_task",
+        ),
+        (lambda d: d["tasks"]["dmc-walker-walk"]["episodes"][0].update(seed=400), "seeds must be"),
+        (
+            lambda d: d["tasks"]["dmc-walker-walk"].update(mean=99.0),
+            "mean: 99.0 does not recompute",
+        ),
+        (lambda d: d["aggregates"].update(tasks_avg=99.0), "tasks_avg: 99.0 does not recompute"),
+        (lambda d: d["aggregates"].pop("dmc"), "field aggregates: expected keys"),
+        (
+            lambda d: d["tasks"]["adroit-pen"]["episodes"][0].update(score=101.0),
+            "field tasks/adroit-pen",
+        ),
+        (lambda d: d.update(agent="other"), "must match its folder"),
+    ],
+)
+def test_rejections_name_file_and_field(board, change, message):
+    path = write(board, _broken(change))
+    with pytest.raises(SubmissionError, match=message) as caught:
+        validate(path, schema())
+    assert str(path) in str(caught.value)
+
+
+def test_nan_malformed_and_duplicate_tasks_are_rejected(board):
+    text = json.dumps(results())
+    cases = {
+        "nan": text.replace('"wall_time_s": 1.0', '"wall_time_s": NaN'),
+        "malformed": text[:-10],
+        "duplicate": text.replace('"adroit-relocate":', '"adroit-pen":', 1),
+    }
+    messages = {
+        "nan": "NaN is not a number",
+        "malformed": "not valid JSON",
+        "duplicate": r"duplicate keys \['adroit-pen'\]",
+    }
+    for name, broken in cases.items():
+        path = write(board, None, run=name, text=broken)
+        with pytest.raises(SubmissionError, match=messages[name]):
+            validate(path, schema())
+
+
+def test_render_writes_tables_and_detects_a_stale_readme(board):
+    write(board, results())
+    write(
+        board, results(agent="oracle", tags=("known", "unknown"), privileged=True), agent="oracle"
+    )
+    assert render(board, check=True) is False  # nothing rendered yet
+    render(board)
+    text = (board / "README.md").read_text()
+    assert "| demo | [run](submissions/demo/run.json) | test | 3 |" in text
+    assert "oracle †" in text and "few-shot mean" in text
+    assert (board / "per_task.png").stat().st_size > 1000
+    assert render(board, check=True) is True
+    write(board, results(agent="late"), agent="late")
+    assert main(["render", "--check", "--root", str(board)]) == 1
+    assert len(validate_all(board)) == 3
+
+
+def test_cli_validate_reports_the_broken_file(board, capsys):
+    write(board, _broken(lambda d: d.pop("tasks")))
+    assert main(["validate", "--root", str(board)]) == 1
+    assert "run.json" in capsys.readouterr().err
+
+
+def test_committed_leaderboard_is_valid_and_fresh():
+    root = Path(__file__).parents[1] / "leaderboard"
+    validate_all(root)
+    assert render(root, check=True), (
+        "leaderboard/README.md is stale: run cortexmt-leaderboard render"
+    )
