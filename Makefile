@@ -22,8 +22,12 @@ $(BIN)/.installed: pyproject.toml
 
 venv: system-deps $(BIN)/.installed
 
+# The main job on the embedded defaults: a real evaluation (the shipped MetaWorld experts on
+# validation seeds, with progress) and the contact sheet of all 27 tasks.
 demo: venv
-	$(BIN)/cortexmt-tasks --render docs/tasks.png
+	$(BIN)/cortexmt-eval --agent expert --tasks metaworld --split val --episodes 2 \
+		--workers 2 --out build/demo-expert-metaworld.json
+	$(BIN)/cortexmt-tasks --render build/tasks.png
 
 test: venv
 	$(BIN)/ruff check cortexmt envs policies tests benchmarks

@@ -36,3 +36,10 @@ class RandomAgent(Agent):
 
     def config(self) -> dict[str, Any]:
         return {"seed": self.seed}
+
+
+class PixelRandomAgent(RandomAgent):
+    """``random-pixels``: the same actions, but the harness renders pixels for it, as for
+    any visual agent; it measures what pixels cost an evaluation."""
+
+    needs_pixels = True

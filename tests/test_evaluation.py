@@ -23,7 +23,7 @@ def _scores(results) -> list[float]:
 
 
 def test_builtin_agents_are_registered():
-    assert {"random", "expert"} <= set(list_agents())
+    assert {"random", "random-pixels", "expert"} <= set(list_agents())
     with pytest.raises(KeyError, match="registered agents: .*random"):
         load_agent("no-such-agent")
 
