@@ -36,7 +36,17 @@ from cortexmt.registration import load_backend
 WEIGHTS = Path(__file__).parent / "weights"
 VALIDATION_SEED = 400
 
-#: Environment steps per task (agent steps, each 2 control steps); easy tasks need fewer.
+#: Validation score (return / 10) at which training stops: the issue's test-seed target
+#: plus a margin, so that the shipped actor clears the target on unseen seeds.
+DEFAULT_STOP_SCORE = {
+    "dmc-walker-stand": 95.0,
+    "dmc-walker-walk": 90.0,
+    "dmc-reacher-easy": 95.0,
+    "dmc-cheetah-run": 66.0,
+    "dmc-finger-spin": 86.0,
+}
+#: Environment steps per task (agent steps, each 2 control steps): a budget, the most a
+#: run trains when the stop score is not reached first.
 DEFAULT_STEPS = {
     "dmc-walker-stand": 150_000,
     "dmc-walker-walk": 400_000,
@@ -118,7 +128,9 @@ class SACConfig:
     tau: float = 0.005
     hidden: tuple[int, ...] = (256, 256)
     checkpoint_every: int = 25_000
-    eval_episodes: int = 5
+    eval_episodes: int = 10
+    #: Training stops at the first checkpoint whose validation score reaches this.
+    stop_score: float | None = None
 
 
 def export_actor(model: Any, spec: TaskSpec, card: dict[str, Any]) -> SquashedMLP:
@@ -164,11 +176,12 @@ def train(
         )
     started, start_steps = time.time(), model.num_timesteps
     exported = Path(weights_dir) / f"{spec.name}.safetensors"
-    last_checkpoint = [-1]
+    last_checkpoint = [-1, 0.0]  # step and validation score of the latest checkpoint
 
-    def checkpoint() -> None:
+    def checkpoint() -> float:
+        """Saves the training state and the actor; returns the actor's validation score."""
         if last_checkpoint[0] == model.num_timesteps:
-            return
+            return last_checkpoint[1]
         last_checkpoint[0] = model.num_timesteps
         for path, save in ((model_path, model.save), (buffer_path, model.save_replay_buffer)):
             temporary = path.with_name(path.name + ".tmp")
@@ -212,6 +225,11 @@ def train(
             f"{np.mean(returns) / 10:.1f} (return {np.mean(returns):.0f})",
             flush=True,
         )
+        last_checkpoint[1] = float(np.mean(returns)) / 10
+        return last_checkpoint[1]
+
+    def reached(score: float) -> bool:
+        return config.stop_score is not None and score >= config.stop_score
 
     class Progress(BaseCallback):
         def _on_step(self) -> bool:
@@ -224,12 +242,13 @@ def train(
                     f"ETA {eta / 60:.0f} min",
                     flush=True,
                 )
-            if steps % config.checkpoint_every == 0:
-                checkpoint()
+            if steps % config.checkpoint_every == 0 and reached(checkpoint()):
+                print(f"{spec.name}: stop score {config.stop_score} reached", flush=True)
+                return False
             return True
 
     remaining = config.total_steps - model.num_timesteps
-    if remaining > 0:
+    if remaining > 0 and not (model.num_timesteps > 0 and reached(checkpoint())):
         model.learn(remaining, callback=Progress(), reset_num_timesteps=False)
     checkpoint()
     return exported
@@ -245,6 +264,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--checkpoint-every", type=int, default=25_000)
     parser.add_argument(
+        "--stop-score", type=float, help="stop at this validation score (default: per task)"
+    )
+    parser.add_argument(
         "--weights-dir",
         type=Path,
         default=WEIGHTS,
@@ -256,6 +278,9 @@ def main(argv: list[str] | None = None) -> int:
         total_steps=args.steps or DEFAULT_STEPS[spec.name],
         seed=args.seed,
         checkpoint_every=args.checkpoint_every,
+        stop_score=args.stop_score
+        if args.stop_score is not None
+        else DEFAULT_STOP_SCORE[spec.name],
     )
     if config.total_steps <= 0 or config.checkpoint_every <= 0:
         parser.error("--steps and --checkpoint-every must be positive")
