@@ -62,3 +62,21 @@ def test_metaworld_expert_succeeds_at_the_last_step(task):
 def test_adroit_has_no_expert_yet():
     with pytest.raises(NotImplementedError, match="adroit-pen"):
         make_expert("adroit-pen")
+
+
+def test_dmc_expert_walks():
+    """The shipped walker-walk actor, run with numpy from its safetensors file."""
+    from cortexmt.catalogue import get_task
+    from cortexmt.envs.experts.dmc import DMCExpert, evaluate
+
+    expert = DMCExpert("dmc-walker-walk")
+    assert expert.policy.card["task"] == "dmc-walker-walk"
+    returns = evaluate(expert.policy, get_task("dmc-walker-walk"), episodes=2, first_seed=0)
+    assert min(returns) / 10 >= 85
+
+
+def test_dmc_expert_without_weights_says_how_to_train(tmp_path):
+    from cortexmt.envs.experts.dmc import DMCExpert
+
+    with pytest.raises(FileNotFoundError, match="cortexmt-train-expert --task dmc-reacher-easy"):
+        DMCExpert("dmc-reacher-easy", path=tmp_path / "missing.safetensors")
