@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import warnings
 from typing import Any
 
 import numpy as np
@@ -27,11 +26,7 @@ class AdroitEnv(SimulatorEnv):
             env_class = _ENV_CLASSES[task.native_task]
         except KeyError:
             raise ValueError(f"no Adroit backend for {task.native_task!r}") from None
-        with warnings.catch_warnings():
-            # Relocate warns that its dense reward's sign differs from the original
-            # release; CortexMT scores success, not reward.
-            warnings.simplefilter("ignore")
-            self.simulator = env_class()
+        self.simulator = env_class()
 
     def _reset_simulator(self, seed: int) -> np.ndarray:
         self._native_observation, _ = self.simulator.reset(seed=seed)

@@ -9,17 +9,13 @@ import time
 from collections.abc import Sequence
 
 from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE
+from cortexmt.cli import add_tasks_argument
 from cortexmt.datasets import DEFAULT_DEMOS, DatasetError, collect
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cortexmt-collect", description=__doc__)
-    parser.add_argument(
-        "--tasks",
-        nargs="+",
-        default=["known"],
-        help="known | unknown | a benchmark | task names (default: known)",
-    )
+    add_tasks_argument(parser)
     parser.add_argument(
         "--demos",
         type=int,

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 
 from cortexmt.agents import list_agents
 from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE
+from cortexmt.cli import add_tasks_argument
 from cortexmt.evaluation import EvalConfig, EvaluationError, evaluate
 
 
@@ -28,12 +29,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--list-agents", action="store_true", help="list registered agents")
     parser.add_argument("--agent", help="a registered agent name")
     parser.add_argument("--checkpoint", help="the agent's checkpoint file, if it takes one")
-    parser.add_argument(
-        "--tasks",
-        nargs="+",
-        default=["known"],
-        help="known | unknown | a benchmark | task names (default: known)",
-    )
+    add_tasks_argument(parser)
     parser.add_argument(
         "--split",
         choices=["val", "test"],
