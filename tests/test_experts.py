@@ -59,9 +59,13 @@ def test_metaworld_expert_succeeds_at_the_last_step(task):
     assert all(_last_step_success(task, seeds=range(3)))
 
 
-def test_adroit_has_no_expert_yet():
-    with pytest.raises(NotImplementedError, match="adroit-pen"):
-        make_expert("adroit-pen")
+def test_every_task_has_an_expert_class():
+    from cortexmt.catalogue import CATALOGUE
+
+    for spec in CATALOGUE:
+        if spec.benchmark != "dmc":  # DMC experts need trained weights, tested below
+            expert = make_expert(spec.name)
+            assert callable(expert.act) and callable(expert.reset)
 
 
 def test_dmc_expert_walks():

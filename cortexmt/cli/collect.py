@@ -38,7 +38,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         start = time.perf_counter()
         try:
             report = collect(spec.name, demos, args.image_size, args.workers, command=command)
-        except (DatasetError, ValueError, NotImplementedError) as error:
+        except (DatasetError, ValueError, FileNotFoundError) as error:
             print(f"{spec.name}: {error}", file=sys.stderr)
             return 1
         print(

@@ -6,7 +6,8 @@
   and run with numpy alone (:mod:`cortexmt.envs.experts.dmc`).
 - Adroit relocate: a phased scripted controller (reach, descend, grasp, carry) driving
   the palm by damped least squares (:mod:`cortexmt.envs.experts.adroit`).
-- Adroit pen: not available yet.
+- Adroit pen: predictive sampling on the env's own model with ``mujoco.rollout``
+  (:mod:`cortexmt.envs.experts.adroit_pen`), ~20 s of CPU per episode.
 
 Every expert has ``reset()`` and ``act(backend) -> native action``, where ``backend`` is
 the task's unwrapped CortexMT env.
@@ -42,4 +43,6 @@ def make_expert(task: str) -> Expert:
         from cortexmt.envs.experts.adroit import RelocateExpert
 
         return RelocateExpert(spec.name)
-    raise NotImplementedError(f"no expert for {spec.name} yet (the Adroit pen expert is not built)")
+    from cortexmt.envs.experts.adroit_pen import PenExpert
+
+    return PenExpert(spec.name)
