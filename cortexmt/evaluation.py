@@ -73,11 +73,13 @@ class EvalConfig:
         ]
 
     def fingerprint(self) -> dict[str, Any]:
-        """What a resumed run must share with the interrupted one."""
+        """What a resumed run must share with the interrupted one, code commit included:
+        a results file records one commit, so its episodes must all come from it."""
         keys = ("agent", "tasks", "split", "episodes", "checkpoint", "batch_size", "image_size")
-        return {
+        shared = {
             k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items() if k in keys
         }
+        return {**shared, "commit": git_commit()}
 
 
 # --- one batch, in whichever process runs it ------------------------------------------
