@@ -29,6 +29,7 @@ import numpy as np
 
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import ACTION_SIZE, DEFAULT_IMAGE_SIZE, FRAME_STACK, TaskSpec, get_task
+from cortexmt.metrics import episode_score
 from cortexmt.provenance import cortexmt_home, git_commit
 
 #: Reset seeds of demonstrations start here; validation (400+i) and test (500+i) lie above.
@@ -49,13 +50,12 @@ def dataset_dir(task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path | No
     return (home or cortexmt_home()) / "datasets" / dataset_id(task, image_size)
 
 
-def demo_seeds(count: int) -> list[int]:
+def check_demo_count(count: int) -> None:
     if not 0 < count <= DEMO_SEED_LIMIT - DEMO_FIRST_SEED:
         raise ValueError(
             f"demo count must be in 1..{DEMO_SEED_LIMIT - DEMO_FIRST_SEED} (seeds {DEMO_FIRST_SEED}"
             f"..{DEMO_SEED_LIMIT - 1}, below the validation seeds), got {count}"
         )
-    return list(range(DEMO_FIRST_SEED, DEMO_FIRST_SEED + count))
 
 
 # --- collection -----------------------------------------------------------------------
@@ -100,7 +100,7 @@ def record_episode(spec: TaskSpec, seed: int, image_size: int) -> dict[str, np.n
 
 
 def _stage_episode(task: str, seed: int, image_size: int, staging: str) -> str:
-    path = Path(staging) / f"episode_seed{seed:04d}.npz"
+    path = _staged_path(Path(staging), seed)
     if not path.exists():
         episode = record_episode(get_task(task), seed, image_size)
         write_atomically(path, lambda temporary: _save_npz(temporary, episode))
@@ -141,26 +141,55 @@ def collect(
     command: str = "",
     progress: bool = True,
 ) -> CollectionReport:
-    """Builds (or finishes) the dataset of ``task``; returns what is on disk."""
+    """Builds (or finishes) the dataset of ``task``; returns what is on disk.
+
+    A demonstration is an episode the expert solves (score 100 under the task's rule;
+    every DMC episode counts): seeds are tried in order from ``DEMO_FIRST_SEED`` and the
+    first ``demos`` solved ones are kept, so the same command always keeps the same seeds.
+    """
     spec = get_task(task)
+    check_demo_count(demos)
     target = dataset_dir(spec.name, image_size, home)
-    seeds = demo_seeds(demos)
     if target.exists():
         existing = load_episodes(spec.name, image_size, home)
-        if [int(e["seed"]) for e in existing] == seeds:
+        if len(existing) == demos:
             return _report(spec, target, existing, 0)
         raise DatasetError(
-            f"{target} holds seeds {[int(e['seed']) for e in existing]}, not {seeds}; "
+            f"{target} holds {len(existing)} demonstrations, not {demos}; "
             "delete it to rebuild with another demo count"
         )
     staging = (home or cortexmt_home()) / "staging" / dataset_id(spec.name, image_size)
     staging.mkdir(parents=True, exist_ok=True)
-    missing = [s for s in seeds if not (staging / f"episode_seed{s:04d}.npz").exists()]
-    _record(spec.name, missing, image_size, staging, workers, progress)
-    episodes = [_load_npz(staging / f"episode_seed{s:04d}.npz") for s in seeds]
-    _write_minari(spec, episodes, image_size, target, command)
+    kept: list[dict[str, np.ndarray]] = []
+    next_seed, newly_recorded = DEMO_FIRST_SEED, 0
+    while len(kept) < demos:
+        seeds = list(range(next_seed, next_seed + demos - len(kept)))
+        if seeds[-1] >= DEMO_SEED_LIMIT:
+            raise DatasetError(
+                f"the {spec.name} expert solved only {len(kept)} episodes of seeds "
+                f"{DEMO_FIRST_SEED}..{DEMO_SEED_LIMIT - 1}; {demos} were asked for"
+            )
+        missing = [s for s in seeds if not _staged_path(staging, s).exists()]
+        _record(spec.name, missing, image_size, staging, workers, progress)
+        newly_recorded += len(missing)
+        episodes = [_load_npz(_staged_path(staging, s)) for s in seeds]
+        kept.extend(e for e in episodes if _is_demonstration(spec, e))
+        next_seed = seeds[-1] + 1
+    _write_minari(spec, kept, image_size, target, command)
     shutil.rmtree(staging)
-    return _report(spec, target, load_episodes(spec.name, image_size, home), len(missing))
+    return _report(spec, target, load_episodes(spec.name, image_size, home), newly_recorded)
+
+
+def _staged_path(staging: Path, seed: int) -> Path:
+    return staging / f"episode_seed{seed:04d}.npz"
+
+
+def _is_demonstration(spec: TaskSpec, episode: dict[str, np.ndarray]) -> bool:
+    if spec.metric.kind == "scaled_return":
+        return True
+    # success[0] is the reset's flag; the rule reads the steps'.
+    score = episode_score(spec.metric, list(episode["rewards"]), list(episode["success"][1:]))
+    return score == 100.0
 
 
 def _record(task, seeds, image_size, staging, workers, progress) -> None:

@@ -6,10 +6,10 @@ from cortexmt.datasets import (
     DatasetError,
     DemoWindows,
     _write_minari,
+    check_demo_count,
     collect,
     content_digest,
     dataset_dir,
-    demo_seeds,
     load_episodes,
 )
 
@@ -84,9 +84,25 @@ def test_missing_dataset_says_how_to_build_it(tmp_path):
 
 
 def test_demo_seeds_stay_below_validation_and_test():
-    assert demo_seeds(25) == list(range(25))
+    check_demo_count(400)
     with pytest.raises(ValueError, match="below the validation seeds"):
-        demo_seeds(401)
+        check_demo_count(401)
+
+
+def test_unsolved_episodes_are_skipped_for_the_next_seeds(tmp_path, monkeypatch):
+    """Seeds 1 and 3 'fail' (no success at the last step): demos are seeds 0, 2, 4."""
+    import cortexmt.datasets as datasets
+
+    def fake_record(spec, seed, image_size):
+        episode = fake_episode(seed, steps=4)
+        episode["success"] = np.array([False, False, False, False, seed not in (1, 3)])
+        return episode
+
+    monkeypatch.setattr(datasets, "record_episode", fake_record)
+    report = collect(TASK, 3, image_size=8, home=tmp_path, progress=False)
+    assert (report.episodes, report.newly_recorded) == (3, 5)
+    assert [int(e["seed"]) for e in load_episodes(TASK, 8, tmp_path)] == [0, 2, 4]
+    assert report.mean_success_at_end == 1.0
 
 
 @pytest.mark.slow
@@ -107,5 +123,5 @@ def test_collection_resumes_and_is_deterministic(tmp_path):
     assert content_digest(load_episodes(TASK, 16, first)) == content_digest(
         load_episodes(TASK, 16, second)
     )
-    with pytest.raises(DatasetError, match="delete it to rebuild"):
+    with pytest.raises(DatasetError, match="holds 2 demonstrations, not 3"):
         collect(TASK, 3, image_size=16, home=first, progress=False)
