@@ -276,13 +276,51 @@ def _write_minari(
                 data_format="hdf5",
                 jpeg_encoding=False,  # lossless: agents train on the frames they are scored on
             )
-        os.replace(scratch / dataset_id(spec.name, image_size), target)
+        built = scratch / dataset_id(spec.name, image_size)
+        compress_frames(built / "data")
+        os.replace(built, target)
     finally:
         if previous is None:
             os.environ.pop("MINARI_DATASETS_PATH", None)
         else:
             os.environ["MINARI_DATASETS_PATH"] = previous
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def compress_frames(data_dir: Path, level: int = 1) -> None:
+    """Rewrites Minari's HDF5 file with gzip-compressed (lossless) frames, one chunk a frame.
+
+    Minari writes frames uncompressed; MetaWorld frames shrink ~2.5x at level 1 and any
+    HDF5 reader, Minari's included, decompresses them transparently.
+    """
+    import h5py
+
+    source, packed = data_dir / "main_data.hdf5", data_dir / "main_data.packed.hdf5"
+    with h5py.File(source, "r") as read, h5py.File(packed, "w", track_order=True) as write:
+        for name, episode in read.items():
+            group = write.create_group(name, track_order=True)
+            group.attrs.update(episode.attrs)
+            for key, member in episode.items():
+                if key != "observations":
+                    read.copy(member, group, name=key)
+            observations = group.create_group("observations")
+            for key, member in episode["observations"].items():
+                if key != "frame":
+                    read.copy(member, observations, name=key)
+            frames = episode["observations/frame"]
+            observations.create_dataset(
+                "frame",
+                data=frames[()],
+                chunks=(1, *frames.shape[1:]),
+                compression="gzip",
+                compression_opts=level,
+            )
+    os.replace(packed, source)
+    metadata_file = data_dir / "metadata.json"
+    metadata = json.loads(metadata_file.read_text())
+    size = sum(p.stat().st_size for p in data_dir.glob("**/*") if p.is_file())
+    metadata["dataset_size"] = round(size / 1e6, 1)  # Minari's own unit: MB
+    metadata_file.write_text(json.dumps(metadata))
 
 
 def _report(spec, target, episodes, newly_recorded) -> CollectionReport:
