@@ -46,6 +46,17 @@ def test_round_trip_is_lossless(fake_dataset):
             np.testing.assert_array_equal(loaded[key], original[key], err_msg=key)
 
 
+def test_frames_are_stored_compressed_and_lossless(fake_dataset):
+    import h5py
+
+    home, _ = fake_dataset
+    data_file = dataset_dir(TASK, 8, home) / "data" / "main_data.hdf5"
+    with h5py.File(data_file, "r") as handle:
+        frames = handle["episode_0/observations/frame"]
+        assert frames.compression == "gzip" and frames.chunks == (1, 8, 8, 3)
+        assert handle["episode_0"].attrs["seed"] == 0
+
+
 def test_standard_minari_reader_opens_it(fake_dataset, monkeypatch):
     minari = pytest.importorskip("minari")
     home, _ = fake_dataset
