@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import tempfile
 import time
 
@@ -43,8 +44,9 @@ def main() -> None:
     print(
         f"# pixel-agent evaluation throughput; commit {git_commit()[:10]}, "
         f"{len(os.sched_getaffinity(0))} cores, tasks {', '.join(tasks)}, "
-        f"{args.episodes} episodes each\n"
+        f"{args.episodes} episodes each"
     )
+    print(f"command: `python {' '.join(sys.argv)}`\n")
     one = episodes_per_hour(tasks, args.episodes, workers=1)
     two = episodes_per_hour(tasks, args.episodes, workers=2)
     print("| workers | episodes/hour |\n|---|---|")
