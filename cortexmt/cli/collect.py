@@ -31,7 +31,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     command = shlex.join(["cortexmt-collect", *(sys.argv[1:] if argv is None else argv)])
-    print("| task | episodes | new | success at last step | collection s | size MB |")
+    print("| task | episodes | new | success at last step | collection s | size MiB |")
     print("|---|---|---|---|---|---|")
     for spec in specs:
         demos = args.demos or DEFAULT_DEMOS[spec.split]
