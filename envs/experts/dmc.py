@@ -56,8 +56,8 @@ DEFAULT_STEPS = {
 }
 
 
-def weights_path(task: str) -> Path:
-    return WEIGHTS / f"{task}.safetensors"
+def weights_path(task: str, directory: Path = WEIGHTS) -> Path:
+    return Path(directory) / f"{task}.safetensors"
 
 
 class StateObservation(gym.ObservationWrapper):
@@ -175,7 +175,7 @@ def train(
             verbose=0,
         )
     started, start_steps = time.time(), model.num_timesteps
-    exported = Path(weights_dir) / f"{spec.name}.safetensors"
+    exported = weights_path(spec.name, weights_dir)
     last_checkpoint = [-1, 0.0]  # step and validation score of the latest checkpoint
 
     def checkpoint() -> float:
