@@ -15,8 +15,11 @@ system-deps:
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	# The pinned CPU build first: anything asking for a bare `torch` then finds it satisfied.
-	$(BIN)/pip install --quiet torch==2.13.0
+	# Pinned torch + torchvision first (both lie on the machines' local disk), so nothing asks
+	# for a bare `torch` later. timm needs an importable torchvision, and PyPI's torchvision
+	# does not load beside the 2.13.0 CPU build (`torchvision::nms does not exist`); 2.14.1
+	# with 0.29.1 does (a CUDA build that runs on the CPU; ~90 s to install from disk).
+	$(BIN)/pip install --quiet torch==2.14.1 torchvision==0.29.1
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $@
 

@@ -61,14 +61,21 @@ def check_demo_count(count: int) -> None:
 # --- collection -----------------------------------------------------------------------
 
 
-def record_episode(spec: TaskSpec, seed: int, image_size: int) -> dict[str, np.ndarray]:
-    """One expert episode from reset seed ``seed``, through the env agents see."""
+def record_episode(
+    spec: TaskSpec, seed: int, image_size: int, action_noise: float = 0.0
+) -> dict[str, np.ndarray]:
+    """One expert episode from reset seed ``seed``, through the env agents see.
+
+    ``action_noise`` adds Gaussian noise (drawn from ``seed``) to every expert action before
+    clipping: off-distribution states for encoder pretraining, never for demonstrations.
+    """
     import gymnasium as gym
 
     from cortexmt.envs.experts import make_expert
 
     env = gym.make(spec.env_id, image_size=image_size)
     expert = make_expert(spec.name)
+    noise = np.random.default_rng(seed)
     try:
         observation, _ = env.reset(seed=seed)
         expert.reset()
@@ -77,7 +84,10 @@ def record_episode(spec: TaskSpec, seed: int, image_size: int) -> dict[str, np.n
         done = False
         while not done:
             action = np.zeros(ACTION_SIZE, dtype=np.float32)
-            action[: spec.action_dim] = np.clip(expert.act(env.unwrapped), -1.0, 1.0)
+            native = expert.act(env.unwrapped)
+            if action_noise:
+                native = native + noise.normal(0.0, action_noise, size=spec.action_dim)
+            action[: spec.action_dim] = np.clip(native, -1.0, 1.0)
             observation, reward, terminated, truncated, info = env.step(action)
             frames.append(observation["pixels"][-1])
             proprio.append(observation["proprio"])
@@ -128,7 +138,8 @@ class CollectionReport:
     path: Path
     episodes: int
     newly_recorded: int
-    mean_success_at_end: float
+    #: Mean score of the kept episodes under the task's metric (DESIGN.md), 0-100.
+    mean_score: float
     size_bytes: int
 
 
@@ -325,8 +336,10 @@ def compress_frames(data_dir: Path, level: int = 1) -> None:
 
 def _report(spec, target, episodes, newly_recorded) -> CollectionReport:
     size = sum(p.stat().st_size for p in target.rglob("*") if p.is_file())
-    success = float(np.mean([e["success"][-1] for e in episodes]))
-    return CollectionReport(spec.name, target, len(episodes), newly_recorded, success, size)
+    score = float(
+        np.mean([episode_score(spec.metric, e["rewards"], e["success"][1:]) for e in episodes])
+    )
+    return CollectionReport(spec.name, target, len(episodes), newly_recorded, score, size)
 
 
 # --- loading --------------------------------------------------------------------------

@@ -15,7 +15,7 @@ from cortexmt.catalogue import BENCHMARKS, CATALOGUE, Metric
 
 def episode_score(metric: Metric, rewards: Sequence[float], successes: Sequence[bool]) -> float:
     """Scores one episode from its per-step rewards and ``success`` flags."""
-    if len(rewards) != len(successes) or not rewards:
+    if len(rewards) != len(successes) or len(rewards) == 0:
         raise ValueError("an episode needs as many rewards as success flags, at least one")
     if metric.kind == "last_step_success":
         return 100.0 * bool(successes[-1])

@@ -113,7 +113,7 @@ def test_unsolved_episodes_are_skipped_for_the_next_seeds(tmp_path, monkeypatch)
     report = collect(TASK, 3, image_size=8, home=tmp_path, progress=False)
     assert (report.episodes, report.newly_recorded) == (3, 5)
     assert [int(e["seed"]) for e in load_episodes(TASK, 8, tmp_path)] == [0, 2, 4]
-    assert report.mean_success_at_end == 1.0
+    assert report.mean_score == 100.0
 
 
 @pytest.mark.slow
@@ -127,7 +127,7 @@ def test_collection_resumes_and_is_deterministic(tmp_path):
     report = collect(TASK, 2, image_size=16, home=first, progress=False)
     assert (report.episodes, report.newly_recorded) == (2, 1)
     assert not staging.exists()
-    assert report.mean_success_at_end == 1.0
+    assert report.mean_score == 100.0
     again = collect(TASK, 2, image_size=16, home=first, progress=False)
     assert again.newly_recorded == 0
     collect(TASK, 2, image_size=16, home=second, progress=False, workers=2)

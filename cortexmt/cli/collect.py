@@ -31,7 +31,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     command = shlex.join(["cortexmt-collect", *(sys.argv[1:] if argv is None else argv)])
-    print("| task | episodes | new | success at last step | collection s | size MiB |")
+    print("| task | episodes | new | mean score | collection s | size MiB |")
     print("|---|---|---|---|---|---|")
     for spec in specs:
         demos = args.demos or DEFAULT_DEMOS[spec.split]
@@ -43,7 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 1
         print(
             f"| {spec.name} | {report.episodes} | {report.newly_recorded} | "
-            f"{100 * report.mean_success_at_end:.0f}% | {time.perf_counter() - start:.0f} "
+            f"{report.mean_score:.1f} | {time.perf_counter() - start:.0f} "
             f"| {report.size_bytes / 2**20:.1f} |",
             flush=True,
         )

@@ -1,0 +1,156 @@
+"""Frozen pre-trained ViT encoders, found by name.
+
+``mae-tiny-cortexmt`` is the embedded default (cpu scale, weights shipped under
+``policies/weights``). The paper-scale encoders cannot be downloaded here: their specs are
+registered so a user with the file can pass it, ``make_encoder("vc1-vitb", weights=PATH)``.
+``pretrained=False`` gives the same architecture randomly initialised (tests, baselines).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+
+from cortexmt.policies.encoders.checkpoints import (
+    FORMATS,
+    CheckpointError,
+    file_sha256,
+    load_strict,
+    read_state_dict,
+)
+from cortexmt.policies.encoders.vit import (
+    EncoderOutput,
+    FrozenViT,
+    Preprocessing,
+    ViTConfig,
+    build_vit,
+)
+
+WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
+
+__all__ = [
+    "ENCODERS",
+    "CheckpointError",
+    "EncoderOutput",
+    "EncoderSpec",
+    "FrozenViT",
+    "Preprocessing",
+    "ViTConfig",
+    "build_vit",
+    "get_encoder_spec",
+    "make_encoder",
+    "register_encoder",
+]
+
+
+@dataclass(frozen=True)
+class EncoderSpec:
+    name: str
+    config: ViTConfig
+    preprocessing: Preprocessing
+    checkpoint_format: str
+    #: File name under ``policies/weights`` when the weights ship with CortexMT.
+    shipped_weights: str | None
+    #: Where the weights come from, for error messages and model cards.
+    source: str
+
+    def __post_init__(self) -> None:
+        if self.checkpoint_format not in FORMATS:
+            raise ValueError(f"{self.name}: format must be one of {FORMATS}")
+
+    @property
+    def default_weights(self) -> Path | None:
+        return None if self.shipped_weights is None else WEIGHTS_DIR / self.shipped_weights
+
+
+VIT_B16_224 = ViTConfig(image_size=224, patch_size=16, width=768, depth=12, heads=12)
+#: VC-1's evaluation transform: resize the shorter side to 256 (bicubic), centre-crop 224.
+RESIZE_256_CROP_224 = Preprocessing(resize=256, crop=224)
+
+ENCODERS: dict[str, EncoderSpec] = {}
+
+
+def register_encoder(spec: EncoderSpec) -> EncoderSpec:
+    if spec.name in ENCODERS:
+        raise ValueError(f"encoder {spec.name!r} is already registered")
+    ENCODERS[spec.name] = spec
+    return spec
+
+
+register_encoder(
+    EncoderSpec(
+        "mae-tiny-cortexmt",
+        ViTConfig(image_size=96, patch_size=16, width=192, depth=12, heads=3),
+        Preprocessing(resize=96, crop=96),
+        "safetensors",
+        "mae-tiny-cortexmt.safetensors",
+        "MAE-pretrained by CortexMT on frames of the 12 known tasks (cortexmt-pretrain)",
+    )
+)
+register_encoder(
+    EncoderSpec(
+        "vc1-vitb",
+        VIT_B16_224,
+        RESIZE_256_CROP_224,
+        "vc1",
+        None,
+        "VC-1 ViT-B/16 (eai-vc, vc1_vitb.pth)",
+    )
+)
+register_encoder(
+    EncoderSpec(
+        # MVP's simulated tasks feed 224-px centre crops; the shorter side is brought to 224 first.
+        "mvp-vitb",
+        VIT_B16_224,
+        Preprocessing(resize=224, crop=224),
+        "mvp",
+        None,
+        "MVP ViT-B/16 (vitb-mae-egosoup.pth)",
+    )
+)
+register_encoder(
+    EncoderSpec(
+        "pvr-vitb",
+        VIT_B16_224,
+        RESIZE_256_CROP_224,
+        "pvr",
+        None,
+        "MAE ImageNet ViT-B/16 as evaluated by PVR (mae_pretrain_vit_base.pth)",
+    )
+)
+
+
+def get_encoder_spec(name: str) -> EncoderSpec:
+    try:
+        return ENCODERS[name]
+    except KeyError:
+        raise KeyError(f"unknown encoder {name!r}; known: {', '.join(sorted(ENCODERS))}") from None
+
+
+def make_encoder(
+    name: str,
+    weights: str | Path | None = None,
+    *,
+    pretrained: bool = True,
+    seed: int = 0,
+) -> FrozenViT:
+    """The frozen encoder ``name``, with ``weights`` (a file) or the shipped ones.
+
+    ``pretrained=False`` skips loading: the timm initialisation drawn from ``seed``.
+    """
+    spec = get_encoder_spec(name)
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        vit = build_vit(spec.config)
+    if not pretrained:
+        return FrozenViT(spec.name, spec.config, spec.preprocessing, vit, weights_sha256=None)
+    path = Path(weights) if weights is not None else spec.default_weights
+    if path is None:
+        raise CheckpointError(
+            f"{name}: weights are not shipped with CortexMT and cannot be downloaded here; "
+            f"pass weights=PATH to your copy of {spec.source}"
+        )
+    load_strict(vit, read_state_dict(path, spec.checkpoint_format), path)
+    return FrozenViT(spec.name, spec.config, spec.preprocessing, vit, file_sha256(path))

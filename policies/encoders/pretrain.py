@@ -1,0 +1,370 @@
+"""``cortexmt-pretrain``: MAE pretraining of the shipped cpu-scale encoder.
+
+Frames come from the 12 **known** tasks only: their expert demonstrations (the last
+``HELD_OUT_DEMOS`` of each dataset are kept out, for evaluation) plus expert rollouts with
+noisy actions, which visit states the demonstrations never reach. Frames of the unseen tasks
+are never read.
+
+Everything lands in a work folder (default ``$CORTEXMT_HOME/pretrain/<encoder>``): the frame
+pool (one file per task, built once), ``state.pt`` (weights, optimiser and step, every
+``--checkpoint-every`` steps, atomically), ``log.csv`` and ``loss.png``. A re-run resumes
+where the last checkpoint left off, and the batches and masks of a step depend only on
+``(seed, step)``, so an interrupted run ends where an uninterrupted one would.
+``--export DIR`` writes the encoder (timm key names), its decoder and a model card.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cortexmt.atomic import write_atomically
+from cortexmt.catalogue import CATALOGUE
+from cortexmt.policies.encoders import WEIGHTS_DIR, Preprocessing, get_encoder_spec
+from cortexmt.policies.encoders.mae import MAEConfig, MaskedAutoencoder
+from cortexmt.provenance import cortexmt_home, git_commit
+
+ENCODER = "mae-tiny-cortexmt"
+#: Demonstrations per known task kept out of pretraining (the evaluation frames).
+HELD_OUT_DEMOS = 5
+#: Every how many steps a frame is taken: neighbouring frames are nearly identical.
+FRAME_STRIDE = 2
+#: Noisy-expert rollouts per task, their action noise, and their reset seeds (below the
+#: validation seeds, above the ones demonstrations use).
+NOISY_ROLLOUTS, ACTION_NOISE, NOISY_FIRST_SEED = 6, 0.5, 350
+
+
+@dataclass(frozen=True)
+class PretrainConfig:
+    steps: int = 6000
+    batch_size: int = 128
+    #: MAE's base rate (1.5e-4 per 256 images) x4 for a small model, at batch 128.
+    lr: float = 3e-4
+    weight_decay: float = 0.05
+    warmup_steps: int = 300
+    seed: int = 0
+    #: Random shift (pixels, replicate-padded) applied to every training frame.
+    shift: int = 4
+
+
+# --- frames ---------------------------------------------------------------------------
+
+
+def known_task_names() -> list[str]:
+    return [spec.name for spec in CATALOGUE.select("known")]
+
+
+def split_demos(task: str, image_size: int, home: Path | None = None):
+    """(pretraining demos, held-out demos) of a known task's dataset."""
+    from cortexmt.datasets import load_episodes
+
+    if CATALOGUE.get(task).split != "known":
+        raise ValueError(f"pretraining reads known tasks only, got {task}")
+    episodes = load_episodes(task, image_size, home)
+    if len(episodes) <= HELD_OUT_DEMOS:
+        raise ValueError(f"{task}: {len(episodes)} demos, need more than {HELD_OUT_DEMOS}")
+    return episodes[:-HELD_OUT_DEMOS], episodes[-HELD_OUT_DEMOS:]
+
+
+def task_frames(task: str, image_size: int, pool_dir: Path, home: Path | None = None):
+    """The task's pretraining frames, built once into ``pool_dir/<task>.npz``."""
+    from cortexmt.datasets import record_episode
+
+    path = pool_dir / f"{task}.npz"
+    if path.exists():
+        with np.load(path) as data:
+            return data["frames"]
+    demos, _ = split_demos(task, image_size, home)
+    frames = [episode["frames"][::FRAME_STRIDE] for episode in demos]
+    spec = CATALOGUE.get(task)
+    for seed in range(NOISY_FIRST_SEED, NOISY_FIRST_SEED + NOISY_ROLLOUTS):
+        rollout = record_episode(spec, seed, image_size, action_noise=ACTION_NOISE)
+        frames.append(rollout["frames"][::FRAME_STRIDE])
+    pooled = np.concatenate(frames)
+    write_atomically(path, lambda tmp: np.savez(tmp, frames=pooled))
+    return pooled
+
+
+def frame_pool(image_size: int, pool_dir: Path, progress: bool = True) -> np.ndarray:
+    from tqdm import tqdm
+
+    tasks = known_task_names()
+    pool = []
+    for task in tqdm(tasks, desc="frame pool", unit="task", disable=not progress):
+        pool.append(task_frames(task, image_size, pool_dir))
+    return np.concatenate(pool)
+
+
+# --- training -------------------------------------------------------------------------
+
+
+def shift_images(images: torch.Tensor, shift: int, generator: torch.Generator) -> torch.Tensor:
+    """Random translations of up to ``shift`` pixels (DrQ-style), one per image."""
+    if shift == 0:
+        return images
+    n, _, height, width = images.shape
+    padded = torch.nn.functional.pad(images, (shift,) * 4, mode="replicate")
+    dy = torch.randint(0, 2 * shift + 1, (n,), generator=generator)
+    dx = torch.randint(0, 2 * shift + 1, (n,), generator=generator)
+    rows = (dy[:, None] + torch.arange(height)[None]).view(n, 1, height, 1)
+    cols = (dx[:, None] + torch.arange(width)[None]).view(n, 1, 1, width)
+    batch = torch.arange(n).view(n, 1, 1, 1)
+    channels = torch.arange(3).view(1, 3, 1, 1)
+    return padded[batch, channels, rows, cols]
+
+
+def learning_rate(config: PretrainConfig, step: int) -> float:
+    if step < config.warmup_steps:
+        return config.lr * (step + 1) / config.warmup_steps
+    progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)
+    return float(config.lr * 0.5 * (1.0 + np.cos(np.pi * min(1.0, progress))))
+
+
+class Trainer:
+    def __init__(
+        self,
+        mae_config: MAEConfig,
+        config: PretrainConfig,
+        workdir: Path,
+        preprocessing: Preprocessing | None = None,
+    ) -> None:
+        self.mae_config, self.config, self.workdir = mae_config, config, workdir
+        workdir.mkdir(parents=True, exist_ok=True)
+        torch.manual_seed(config.seed)
+        self.model = MaskedAutoencoder(mae_config)
+        trainable = [p for p in self.model.parameters() if p.requires_grad]
+        self.optimizer = torch.optim.AdamW(
+            trainable, lr=config.lr, betas=(0.9, 0.95), weight_decay=config.weight_decay
+        )
+        #: The shipped encoder's own preprocessing unless told otherwise (tests use tiny images).
+        self.preprocessing = preprocessing or get_encoder_spec(ENCODER).preprocessing
+        self.step = 0
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.workdir / "state.pt"
+
+    def resume(self) -> bool:
+        """Continue from the work folder's checkpoint, if it holds this configuration's run."""
+        if not self.checkpoint_path.exists():
+            return False
+        # A local training cache, read back as plain tensors and numbers (no code).
+        state = torch.load(self.checkpoint_path, weights_only=True)
+        if state["config"] != json.dumps(asdict(self.config), sort_keys=True):
+            raise SystemExit(
+                f"{self.workdir} holds a run with another configuration; pass a new --workdir"
+            )
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.step = int(state["step"])
+        return True
+
+    def save(self) -> None:
+        """Weights, optimiser and step in one file, replaced atomically: never out of step."""
+        state = {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "step": self.step,
+            "config": json.dumps(asdict(self.config), sort_keys=True),
+        }
+        write_atomically(self.checkpoint_path, lambda tmp: torch.save(state, tmp))
+
+    def batch(self, pool: np.ndarray, step: int):
+        generator = torch.Generator().manual_seed(self.config.seed * 1_000_003 + step)
+        index = torch.randint(0, len(pool), (self.config.batch_size,), generator=generator)
+        frames = torch.from_numpy(pool[np.sort(index.numpy())])
+        images = shift_images(self.preprocessing(frames), self.config.shift, generator)
+        return images, self.model.random_masks(len(images), generator)
+
+    def train_step(self, pool: np.ndarray) -> float:
+        for group in self.optimizer.param_groups:
+            group["lr"] = learning_rate(self.config, self.step)
+        images, masks = self.batch(pool, self.step)
+        self.model.train()
+        loss, _ = self.model(images, masks)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.step += 1
+        return loss.item()
+
+
+def train(trainer: Trainer, pool: np.ndarray, checkpoint_every: int, progress: bool = True) -> None:
+    from tqdm import tqdm
+
+    log_path = trainer.workdir / "log.csv"
+    config = trainer.config
+    bar = tqdm(
+        total=config.steps, initial=trainer.step, desc="pretrain", unit="step", disable=not progress
+    )
+    start, recent = time.perf_counter(), []
+    while trainer.step < config.steps:
+        recent.append(trainer.train_step(pool))
+        bar.update(1)
+        if trainer.step % checkpoint_every == 0 or trainer.step == config.steps:
+            _append_log(
+                log_path,
+                trainer.step,
+                float(np.mean(recent)),
+                learning_rate(config, trainer.step - 1),
+                time.perf_counter() - start,
+            )
+            bar.set_postfix(loss=f"{np.mean(recent):.4f}")
+            trainer.save()
+            recent = []
+    bar.close()
+
+
+def _append_log(path: Path, step: int, loss: float, lr: float, seconds: float) -> None:
+    fresh = not path.exists()
+    with open(path, "a", newline="") as stream:
+        writer = csv.writer(stream)
+        if fresh:
+            writer.writerow(["step", "loss", "lr", "session_seconds"])
+        writer.writerow([step, f"{loss:.6f}", f"{lr:.3e}", f"{seconds:.1f}"])
+
+
+def read_log(path: Path) -> list[dict[str, float]]:
+    """The log, with rows of an interrupted stretch that a resume redid dropped."""
+    rows: dict[int, dict[str, float]] = {}
+    with open(path) as stream:
+        for row in csv.DictReader(stream):
+            rows[int(row["step"])] = {k: float(v) for k, v in row.items()}
+    return [rows[step] for step in sorted(rows)]
+
+
+def plot_loss(log_path: Path, image_path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_log(log_path)
+    figure, axis = plt.subplots(figsize=(6, 3.5), dpi=110)
+    axis.plot([r["step"] for r in rows], [r["loss"] for r in rows])
+    axis.set(
+        xlabel="step",
+        ylabel="masked-patch MSE (normalised pixels)",
+        yscale="log",
+        title=f"{ENCODER} MAE pretraining",
+    )
+    axis.grid(alpha=0.3)
+    figure.tight_layout()
+    write_atomically(image_path, lambda tmp: figure.savefig(tmp))
+    plt.close(figure)
+
+
+# --- export ---------------------------------------------------------------------------
+
+
+def export(trainer: Trainer, pool_size: int, out_dir: Path, command: str) -> Path:
+    from safetensors.torch import save_file
+
+    model, rows = trainer.model, read_log(trainer.workdir / "log.csv")
+    encoder_path = out_dir / f"{ENCODER}.safetensors"
+    metadata = {"encoder": ENCODER, "steps": str(trainer.step), "commit": git_commit()}
+    write_atomically(encoder_path, lambda tmp: save_file(model.encoder_state(), tmp, metadata))
+    decoder_path = out_dir / f"{ENCODER}-decoder.safetensors"
+    write_atomically(decoder_path, lambda tmp: save_file(model.decoder_state(), tmp, metadata))
+    card = {
+        "encoder": ENCODER,
+        "architecture": asdict(trainer.mae_config),
+        "pretraining": asdict(trainer.config),
+        "data": {
+            "tasks": known_task_names(),
+            "frames": pool_size,
+            "demos": f"every dataset demo but the last {HELD_OUT_DEMOS} per task, every "
+            f"{FRAME_STRIDE}nd frame",
+            "noisy_rollouts": f"{NOISY_ROLLOUTS} per task, seeds {NOISY_FIRST_SEED}+, expert "
+            f"action + N(0, {ACTION_NOISE}), every {FRAME_STRIDE}nd frame",
+        },
+        "steps": trainer.step,
+        "final_loss": rows[-1]["loss"],
+        "wall_seconds": round(sum(r["session_seconds"] for r in _session_ends(rows)), 1),
+        "commit": git_commit(),
+        "command": command,
+    }
+    write_atomically(
+        out_dir / f"{ENCODER}.json",
+        lambda tmp: Path(tmp).write_text(json.dumps(card, indent=2) + "\n"),
+    )
+    return encoder_path
+
+
+def _session_ends(rows: list[dict[str, float]]) -> list[dict[str, float]]:
+    """The last row of each session (its clock restarts at a resume)."""
+    ends = [
+        row
+        for row, following in zip(rows, rows[1:], strict=False)
+        if following["session_seconds"] < row["session_seconds"]
+    ]
+    return ends + rows[-1:]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="cortexmt-pretrain",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    defaults = PretrainConfig()
+    parser.add_argument("--steps", type=int, default=defaults.steps)
+    parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
+    parser.add_argument("--lr", type=float, default=defaults.lr)
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--checkpoint-every", type=int, default=100)
+    parser.add_argument("--workdir", type=Path, default=None)
+    parser.add_argument(
+        "--export",
+        type=Path,
+        nargs="?",
+        const=WEIGHTS_DIR,
+        default=None,
+        help=f"write the weights and model card there (default {WEIGHTS_DIR})",
+    )
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    args = parser.parse_args(argv)
+    for name in ("steps", "batch_size", "checkpoint_every"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    config = PretrainConfig(
+        steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed
+    )
+    spec = get_encoder_spec(ENCODER)
+    workdir = args.workdir or cortexmt_home() / "pretrain" / ENCODER
+    workdir.mkdir(parents=True, exist_ok=True)
+    from cortexmt.datasets import DatasetError
+
+    try:
+        pool = frame_pool(spec.config.image_size, workdir / "frames")
+    except DatasetError as error:
+        print(f"cortexmt-pretrain: {error}", file=sys.stderr)
+        return 1
+    print(f"frame pool: {len(pool)} frames of {len(known_task_names())} known tasks")
+    trainer = Trainer(MAEConfig(encoder=spec.config), config, workdir)
+    if trainer.resume():
+        print(f"resumed at step {trainer.step} from {trainer.checkpoint_path}")
+    train(trainer, pool, args.checkpoint_every)
+    plot_loss(workdir / "log.csv", workdir / "loss.png")
+    if args.export is not None:
+        command = shlex.join(["cortexmt-pretrain", *(sys.argv[1:] if argv is None else argv)])
+        path = export(trainer, len(pool), args.export, command)
+        plot_loss(workdir / "log.csv", args.export / f"{ENCODER}-loss.png")
+        print(f"exported {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
