@@ -160,3 +160,32 @@ def test_probe_r2_separates_signal_from_noise():
     )
     assert fit[0] > 0.9
     assert chance[0] < 0.1
+
+
+def test_frame_pool_takes_pretraining_demos_and_noisy_rollouts_once(monkeypatch, tmp_path):
+    import cortexmt.datasets as datasets
+    from cortexmt.policies.encoders import pretrain
+
+    def episode(value, steps=6):
+        return {"frames": np.full((steps + 1, 4, 4, 3), value, np.uint8), "seed": np.asarray(0)}
+
+    demos = [episode(v) for v in range(HELD_OUT_DEMOS + 2)]
+    calls = []
+
+    def fake_record(spec, seed, image_size, action_noise=0.0):
+        calls.append((spec.name, seed, action_noise))
+        return episode(200)
+
+    monkeypatch.setattr(datasets, "load_episodes", lambda task, size, home=None: demos)
+    monkeypatch.setattr(datasets, "record_episode", fake_record)
+    frames = pretrain.task_frames("metaworld-hammer", 4, tmp_path)
+    stride = pretrain.FRAME_STRIDE
+    per_episode = len(range(0, 7, stride))
+    assert len(frames) == (2 + pretrain.NOISY_ROLLOUTS) * per_episode
+    assert set(np.unique(frames)) == {0, 1, 200}  # held-out demos (2..) never enter the pool
+    assert all(
+        noise == pretrain.ACTION_NOISE and seed >= pretrain.NOISY_FIRST_SEED
+        for _, seed, noise in calls
+    )
+    again = pretrain.task_frames("metaworld-hammer", 4, tmp_path)
+    assert len(calls) == pretrain.NOISY_ROLLOUTS and np.array_equal(frames, again)

@@ -1,0 +1,86 @@
+"""Configuration of the ``adapters`` agent, with the paper's Table 1 rows as presets.
+
+Row letters follow the paper: (b) no adapters, (c) non-conditioned middle adapters,
+(d) conditioned middle, (e) conditioned middle + non-conditioned top, (f) conditioned
+middle + conditioned top (the reference agent). The appendix ablations are presets too.
+Row (a) is its own agent (``single-task-cls``); rows (g) and (h) are test-time options of
+the harness, not trained configurations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+#: How an adapter stage is used: absent, present but blind to the task, task-conditioned.
+CONDITIONING = ("none", "nc", "c")
+#: What represents a frame: the aggregation layer over patch tokens, or the CLS token.
+REPRESENTATIONS = ("tokens", "cls")
+
+
+@dataclass(frozen=True)
+class AdaptersConfig:
+    encoder: str = "mae-tiny-cortexmt"
+    middle: str = "c"
+    top: str = "c"
+    representation: str = "tokens"
+    #: Whether the policy MLP also reads the task embedding.
+    condition_policy: bool = True
+    #: Size of the learned task embedding (the paper: 1024).
+    embedding_dim: int = 128
+    num_tasks: int = 12
+    policy_hidden: tuple[int, ...] = (256, 256, 256)
+
+    def __post_init__(self) -> None:
+        for field in ("middle", "top"):
+            value = getattr(self, field)
+            if value not in CONDITIONING:
+                raise ValueError(f"{field} must be one of {CONDITIONING}, got {value!r}")
+        if self.representation not in REPRESENTATIONS:
+            raise ValueError(
+                f"representation must be one of {REPRESENTATIONS}, got {self.representation!r}"
+            )
+        if self.embedding_dim < 1 or self.num_tasks < 1:
+            raise ValueError(
+                f"embedding_dim and num_tasks must be >= 1, got {self.embedding_dim}, "
+                f"{self.num_tasks}"
+            )
+
+    @property
+    def uses_embedding(self) -> bool:
+        return "c" in (self.middle, self.top) or self.condition_policy
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> AdaptersConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown adapters config fields: {unknown}")
+        values = dict(values)
+        if "policy_hidden" in values:
+            values["policy_hidden"] = tuple(values["policy_hidden"])
+        return cls(**values)
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "no-adapters": {"middle": "none", "top": "none"},  # row (b)
+    "nc-middle": {"middle": "nc", "top": "none"},  # row (c)
+    "c-middle": {"middle": "c", "top": "none"},  # row (d)
+    "c-middle-nc-top": {"middle": "c", "top": "nc"},  # row (e)
+    "c-middle-c-top": {"middle": "c", "top": "c"},  # row (f), the reference agent
+    "policy-without-e": {"condition_policy": False},  # appendix: policy blind to e
+    "cls": {"representation": "cls"},  # appendix: CLS token instead of aggregation
+    "c-top-only": {"middle": "none", "top": "c"},  # appendix: top adapter alone
+}
+#: The paper's scale: VC-1 ViT-B/16 at 224 px and 1024-d task embeddings.
+PAPER_SCALE = {"encoder": "vc1-vitb", "embedding_dim": 1024}
+
+
+def preset(name: str, **overrides: Any) -> AdaptersConfig:
+    if name not in PRESETS:
+        raise KeyError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
+    return AdaptersConfig(**{**PRESETS[name], **overrides})

@@ -1,0 +1,139 @@
+"""The task-conditioned adapter policy (the paper's architecture, see DESIGN.md).
+
+A frame goes through the frozen ViT with a middle adapter after every block
+(``s <- s + alpha_l([s, e])``), then the aggregation layer psi over the final patch tokens
+(or the CLS token) and the top adapter tau. Three frame representations ``r0, r1, r2``
+(oldest first) become the policy input ``[r2 - r1, r1 - r0, r2, proprio, e]``.
+
+Frames are encoded *distinct*: training batches and evaluation histories share frames,
+so :meth:`AdaptersPolicy.represent` takes a flat set of frames, each with its own task
+embedding, and :meth:`AdaptersPolicy.act_from_representations` assembles the windows.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from cortexmt.catalogue import ACTION_SIZE, FRAME_STACK, PROPRIO_SIZE
+from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+from cortexmt.policies.encoders import FrozenViT
+
+
+class MiddleAdapter(nn.Module):
+    """Residual bottleneck applied to every token after a block; reads ``e`` when conditioned."""
+
+    def __init__(self, width: int, embedding_dim: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(width + embedding_dim, width // 2), nn.GELU(), nn.Linear(width // 2, width)
+        )
+
+    def forward(self, tokens: torch.Tensor, embedding: torch.Tensor | None) -> torch.Tensor:
+        return tokens + self.net(_with_embedding(tokens, embedding))
+
+
+class TopAdapter(nn.Module):
+    """Two-layer map of the aggregated representation (no residual)."""
+
+    def __init__(self, width: int, embedding_dim: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(width + embedding_dim, width), nn.ReLU(), nn.Linear(width, width)
+        )
+
+    def forward(self, representation: torch.Tensor, embedding: torch.Tensor | None):
+        return self.net(_with_embedding(representation, embedding))
+
+
+def _with_embedding(x: torch.Tensor, embedding: torch.Tensor | None) -> torch.Tensor:
+    if embedding is None:
+        return x
+    if x.ndim == 3:  # tokens: the same embedding for every token of a frame
+        embedding = embedding[:, None, :].expand(-1, x.shape[1], -1)
+    return torch.cat([x, embedding], dim=-1)
+
+
+class AdaptersPolicy(nn.Module):
+    def __init__(self, config: AdaptersConfig, encoder: FrozenViT) -> None:
+        super().__init__()
+        self.config, self.encoder = config, encoder
+        width, e_dim = encoder.width, config.embedding_dim
+        self.task_embedding = nn.Embedding(config.num_tasks, e_dim)
+        self.middle = (
+            nn.ModuleList(
+                MiddleAdapter(width, e_dim if config.middle == "c" else 0)
+                for _ in range(encoder.config.depth)
+            )
+            if config.middle != "none"
+            else None
+        )
+        if config.representation == "tokens":
+            # psi: every final patch token, flattened, through one linear layer + ReLU.
+            self.aggregation = nn.Sequential(
+                nn.Flatten(), nn.Linear(encoder.config.num_patches * width, width), nn.ReLU()
+            )
+        else:
+            self.aggregation = None
+        self.top = (
+            TopAdapter(width, e_dim if config.top == "c" else 0) if config.top != "none" else None
+        )
+        policy_in = FRAME_STACK * width + PROPRIO_SIZE + (e_dim if config.condition_policy else 0)
+        layers: list[nn.Module] = [nn.BatchNorm1d(policy_in)]
+        for size in config.policy_hidden:
+            layers += [nn.Linear(policy_in, size), nn.ReLU()]
+            policy_in = size
+        layers.append(nn.Linear(policy_in, ACTION_SIZE))
+        self.policy = nn.Sequential(*layers)
+
+    def represent(self, images: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
+        """Preprocessed frames ``(F, 3, S, S)`` and their tasks' embeddings -> ``(F, width)``."""
+        middle_e = embedding if self.config.middle == "c" else None
+        after_block = None
+        if self.middle is not None:
+
+            def after_block(index: int, tokens: torch.Tensor) -> torch.Tensor:
+                return self.middle[index](tokens, middle_e)
+
+        out = self.encoder(images, after_block=after_block)
+        rep = out.cls if self.aggregation is None else self.aggregation(out.patches)
+        if self.top is not None:
+            rep = self.top(rep, embedding if self.config.top == "c" else None)
+        return rep
+
+    def act_from_representations(
+        self,
+        representations: torch.Tensor,
+        windows: torch.Tensor,
+        proprio: torch.Tensor,
+        embedding: torch.Tensor,
+    ) -> torch.Tensor:
+        """``windows`` ``(B, 3)`` index ``representations`` (oldest frame first) -> ``(B, 30)``."""
+        r0, r1, r2 = (representations[windows[:, i]] for i in range(FRAME_STACK))
+        parts = [r2 - r1, r1 - r0, r2, proprio]
+        if self.config.condition_policy:
+            parts.append(embedding)
+        return self.policy(torch.cat(parts, dim=1))
+
+    def forward(
+        self, frames: torch.Tensor, proprio: torch.Tensor, embedding: torch.Tensor
+    ) -> torch.Tensor:
+        """Stacked uint8 frames ``(B, 3, H, W, 3)`` -> actions ``(B, 30)``; encodes 3B frames."""
+        batch = frames.shape[0]
+        images = self.encoder.preprocessing(frames.reshape(-1, *frames.shape[2:]))
+        per_frame_e = embedding.repeat_interleave(FRAME_STACK, dim=0)
+        reps = self.represent(images, per_frame_e)
+        windows = torch.arange(batch * FRAME_STACK).view(batch, FRAME_STACK)
+        return self.act_from_representations(reps, windows, proprio, embedding)
+
+    def trainable_state_dict(self) -> dict[str, torch.Tensor]:
+        """Everything but the frozen encoder, which a checkpoint references by name + hash."""
+        return {
+            key: value for key, value in self.state_dict().items() if not key.startswith("encoder.")
+        }
+
+
+def masked_mse(predicted: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """MSE over each sample's real action dimensions only (padding never contributes)."""
+    mask = mask.to(predicted.dtype)
+    return ((predicted - target) ** 2 * mask).sum() / mask.sum().clamp_min(1.0)
