@@ -1,0 +1,352 @@
+"""``cortexmt-train``: behaviour cloning of the multi-task adapter policy from the datasets.
+
+Batches are made of short runs of consecutive samples (``--chunk``): neighbours share two of
+their three frames, so each distinct frame of a batch is encoded once and the windows are
+assembled from those representations (one frame pass per distinct frame instead of three
+per sample). Randomness of step ``s`` in epoch ``k`` depends only on ``(seed, k, s)``;
+a checkpoint (weights, optimiser, epoch) is written after every epoch, so a resumed run
+ends where an uninterrupted one would. Every ``--val-every`` epochs the epoch's checkpoint
+is scored on validation seeds by the harness and the best is kept as ``best.safetensors``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shlex
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cortexmt.atomic import write_atomically
+from cortexmt.catalogue import CATALOGUE
+from cortexmt.policies.adapters.checkpoint import load_policy, save_policy
+from cortexmt.policies.adapters.configuration_adapters import PRESETS, AdaptersConfig, preset
+from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, masked_mse
+from cortexmt.policies.encoders import make_encoder
+from cortexmt.provenance import cortexmt_home, git_commit
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    preset: str = "c-middle-c-top"
+    tasks: tuple[str, ...] = field(
+        default_factory=lambda: tuple(s.name for s in CATALOGUE.select("known"))
+    )
+    epochs: int = 6
+    batch_size: int = 64
+    #: Consecutive samples per run inside a batch (they share frames).
+    chunk: int = 8
+    lr: float = 3e-4
+    seed: int = 0
+    val_every: int = 2
+    val_episodes: int = 5
+    #: Optimiser steps per epoch; ``None``: one pass over the samples.
+    steps_per_epoch: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.batch_size % self.chunk:
+            raise ValueError(
+                f"batch_size must be a multiple of chunk, got {self.batch_size} and {self.chunk}"
+            )
+        for name in ("epochs", "batch_size", "chunk", "val_every", "val_episodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+
+
+class ChunkSampler:
+    """Batches of ``chunk`` consecutive samples of one episode, from random starts."""
+
+    def __init__(self, windows: np.ndarray, chunk: int) -> None:
+        first_step = windows[:, 0] == windows[:, -1]  # t = 0 repeats its first frame
+        episode = np.cumsum(first_step)
+        last = np.arange(len(windows)) + chunk - 1
+        valid = last < len(windows)
+        valid[valid] = episode[valid] == episode[last[valid]]
+        self.starts = np.flatnonzero(valid)
+        self.chunk = chunk
+        if len(self.starts) == 0:
+            raise ValueError(f"no episode is {chunk} steps long")
+
+    def batch(self, batch_size: int, generator: np.random.Generator) -> np.ndarray:
+        starts = generator.choice(self.starts, size=batch_size // self.chunk)
+        return (starts[:, None] + np.arange(self.chunk)[None, :]).reshape(-1)
+
+
+def embedding_rows(tasks: Sequence[str]) -> np.ndarray:
+    """Task-embedding row of each position in ``tasks`` (DemoWindows numbers tasks by position;
+    the rows are the tasks' indices among the 12 known tasks, whatever subset is trained)."""
+    return np.array([CATALOGUE.index(task) for task in tasks])
+
+
+def shared_forward(policy: AdaptersPolicy, data, index: np.ndarray, rows: np.ndarray):
+    """Actions for samples ``index``, encoding each distinct frame of the batch once."""
+    windows = data.windows[index]
+    distinct, inverse = np.unique(windows, return_inverse=True)
+    inverse = inverse.reshape(windows.shape)
+    sample_tasks = torch.from_numpy(rows[data.task_ids[index]])
+    frame_tasks = torch.empty(len(distinct), dtype=torch.long)
+    frame_tasks[torch.from_numpy(inverse).reshape(-1)] = sample_tasks.repeat_interleave(
+        windows.shape[1]
+    )
+    images = policy.encoder.preprocessing(torch.from_numpy(data.frames[distinct]))
+    reps = policy.represent(images, policy.task_embedding(frame_tasks))
+    proprio = torch.from_numpy(data.proprio[index]).float()
+    return policy.act_from_representations(
+        reps, torch.from_numpy(inverse), proprio, policy.task_embedding(sample_tasks)
+    )
+
+
+def stacked_forward(policy: AdaptersPolicy, data, index: np.ndarray, rows: np.ndarray):
+    """The same actions encoding three frames per sample (the baseline frame sharing beats)."""
+    frames = torch.from_numpy(data.frames[data.windows[index]])
+    e = policy.task_embedding(torch.from_numpy(rows[data.task_ids[index]]))
+    return policy(frames, torch.from_numpy(data.proprio[index]).float(), e)
+
+
+def build_policy(config: TrainConfig, encoder=None) -> AdaptersPolicy:
+    model_config = preset(config.preset)
+    torch.manual_seed(config.seed)
+    encoder = encoder or make_encoder(model_config.encoder)
+    return AdaptersPolicy(model_config, encoder)
+
+
+class Trainer:
+    def __init__(self, config: TrainConfig, data, workdir: Path, encoder=None) -> None:
+        self.config, self.data, self.workdir = config, data, workdir
+        workdir.mkdir(parents=True, exist_ok=True)
+        # DemoWindows numbers tasks by position in ``tasks``; the embedding rows are the
+        # tasks' indices among the 12 known tasks, whatever subset is trained on.
+        self.embedding_rows = embedding_rows(config.tasks)
+        self.policy = build_policy(config, encoder)
+        self.optimizer = torch.optim.Adam(
+            [p for p in self.policy.parameters() if p.requires_grad], lr=config.lr
+        )
+        self.sampler = ChunkSampler(data.windows, config.chunk)
+        self.epoch = 0
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return self.config.steps_per_epoch or max(1, len(self.data) // self.config.batch_size)
+
+    def state_path(self) -> Path:
+        return self.workdir / "state.pt"
+
+    def save(self) -> Path:
+        checkpoint = save_policy(
+            self.workdir / f"epoch{self.epoch:03d}.safetensors",
+            self.policy,
+            {"epoch": self.epoch, "train": asdict(self.config), "commit": git_commit()},
+        )
+        state = {
+            "optimizer": self.optimizer.state_dict(),
+            "epoch": self.epoch,
+            "config": json.dumps(asdict(self.config), sort_keys=True),
+        }
+        write_atomically(self.state_path(), lambda tmp: torch.save(state, tmp))
+        return checkpoint
+
+    def resume(self) -> bool:
+        if not self.state_path().exists():
+            return False
+        state = torch.load(self.state_path(), weights_only=True)
+        if state["config"] != json.dumps(asdict(self.config), sort_keys=True):
+            raise SystemExit(
+                f"{self.workdir} holds another configuration's run; use a new --workdir"
+            )
+        epoch = int(state["epoch"])
+        policy, _ = load_policy(
+            self.workdir / f"epoch{epoch:03d}.safetensors", encoder=self.policy.encoder
+        )
+        self.policy.load_state_dict(policy.state_dict())
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.epoch = epoch
+        return True
+
+    def train_epoch(self, progress: bool = True) -> float:
+        from tqdm import tqdm
+
+        self.policy.train()
+        losses = []
+        steps = self.steps_per_epoch
+        for step in tqdm(
+            range(steps),
+            desc=f"epoch {self.epoch + 1}/{self.config.epochs}",
+            unit="step",
+            disable=not progress,
+        ):
+            generator = np.random.default_rng([self.config.seed, self.epoch, step])
+            index = self.sampler.batch(self.config.batch_size, generator)
+            predicted = shared_forward(self.policy, self.data, index, self.embedding_rows)
+            loss = masked_mse(
+                predicted,
+                torch.from_numpy(self.data.actions[index]),
+                torch.from_numpy(self.data.action_masks[index]),
+            )
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            losses.append(loss.item())
+        self.epoch += 1
+        return float(np.mean(losses))
+
+
+def validate(checkpoint: Path, config: TrainConfig, out: Path) -> dict:
+    from cortexmt.evaluation import EvalConfig, evaluate
+
+    eval_config = EvalConfig(
+        agent="adapters",
+        tasks=config.tasks,
+        split="val",
+        episodes=config.val_episodes,
+        checkpoint=str(checkpoint),
+        batch_size=config.val_episodes,
+    )
+    return evaluate(eval_config, str(out), progress=False)
+
+
+def run(config: TrainConfig, data, workdir: Path, progress: bool = True, encoder=None) -> Path:
+    trainer = Trainer(config, data, workdir, encoder)
+    if trainer.resume():
+        print(f"resumed after epoch {trainer.epoch} from {workdir}")
+    log = workdir / "log.csv"
+    while trainer.epoch < config.epochs:
+        start = time.perf_counter()
+        loss = trainer.train_epoch(progress)
+        checkpoint = trainer.save()
+        row = {
+            "epoch": trainer.epoch,
+            "loss": round(loss, 6),
+            "seconds": round(time.perf_counter() - start, 1),
+        }
+        if trainer.epoch % config.val_every == 0 or trainer.epoch == config.epochs:
+            results = validate(checkpoint, config, workdir / f"val-epoch{trainer.epoch:03d}.json")
+            row["val_tasks_avg"] = round(_tasks_mean(results), 3)
+        _append(log, row)
+        print(json.dumps(row), flush=True)
+    best = select_best(workdir)
+    plot_validation(log, workdir / "validation.png")
+    return best
+
+
+def _tasks_mean(results: dict) -> float:
+    return float(np.mean([task["mean"] for task in results["tasks"].values()]))
+
+
+def _append(path: Path, row: dict) -> None:
+    rows = read_log(path) if path.exists() else []
+    rows = [r for r in rows if int(r["epoch"]) != row["epoch"]] + [row]
+    keys = ["epoch", "loss", "seconds", "val_tasks_avg"]
+
+    def write(tmp):
+        with open(tmp, "w", newline="") as stream:
+            writer = csv.DictWriter(stream, fieldnames=keys)
+            writer.writeheader()
+            writer.writerows(rows)
+
+    write_atomically(path, write)
+
+
+def read_log(path: Path) -> list[dict]:
+    with open(path) as stream:
+        return list(csv.DictReader(stream))
+
+
+def select_best(workdir: Path) -> Path:
+    """The validated epoch with the highest mean score (the latest on ties) -> best file."""
+    rows = [r for r in read_log(workdir / "log.csv") if r.get("val_tasks_avg")]
+    best = max(rows, key=lambda r: (float(r["val_tasks_avg"]), int(r["epoch"])))
+    source = workdir / f"epoch{int(best['epoch']):03d}.safetensors"
+    target = workdir / "best.safetensors"
+    write_atomically(target, lambda tmp: Path(tmp).write_bytes(source.read_bytes()))
+    return target
+
+
+def plot_validation(log: Path, image: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = read_log(log)
+    figure, left = plt.subplots(figsize=(6, 3.5), dpi=110)
+    left.plot([int(r["epoch"]) for r in rows], [float(r["loss"]) for r in rows], color="C0")
+    left.set(xlabel="epoch", ylabel="training loss (masked MSE)")
+    right = left.twinx()
+    validated = [r for r in rows if r.get("val_tasks_avg")]
+    right.plot(
+        [int(r["epoch"]) for r in validated],
+        [float(r["val_tasks_avg"]) for r in validated],
+        "o-",
+        color="C1",
+    )
+    right.set(ylabel="validation mean score")
+    figure.tight_layout()
+    write_atomically(image, lambda tmp: figure.savefig(tmp))
+    plt.close(figure)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from cortexmt.cli import add_tasks_argument
+    from cortexmt.datasets import DatasetError, DemoWindows
+
+    parser = argparse.ArgumentParser(
+        prog="cortexmt-train",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--agent", default="adapters", choices=["adapters"])
+    parser.add_argument("--preset", default=TrainConfig.preset, choices=list(PRESETS))
+    add_tasks_argument(parser)
+    defaults = TrainConfig()
+    for name in ("epochs", "batch_size", "chunk", "seed", "val_every", "val_episodes"):
+        parser.add_argument(
+            f"--{name.replace('_', '-')}", type=int, default=getattr(defaults, name)
+        )
+    parser.add_argument("--lr", type=float, default=defaults.lr)
+    parser.add_argument("--steps-per-epoch", type=int, default=None)
+    parser.add_argument("--workdir", type=Path, default=None)
+    parser.add_argument("--export", type=Path, default=None, help="copy the best checkpoint here")
+    args = parser.parse_args(argv)
+    specs = CATALOGUE.resolve(args.tasks)
+    if any(spec.split != "known" for spec in specs):
+        parser.error("the multi-task policy trains on known tasks only")
+    try:
+        config = TrainConfig(
+            preset=args.preset,
+            tasks=tuple(s.name for s in specs),
+            epochs=args.epochs,
+            batch_size=args.batch_size,
+            chunk=args.chunk,
+            lr=args.lr,
+            seed=args.seed,
+            val_every=args.val_every,
+            val_episodes=args.val_episodes,
+            steps_per_epoch=args.steps_per_epoch,
+        )
+    except ValueError as error:
+        parser.error(str(error))
+    workdir = args.workdir or cortexmt_home() / "train" / f"{args.agent}-{args.preset}-s{args.seed}"
+    try:
+        data = DemoWindows(config.tasks)
+    except DatasetError as error:
+        print(f"cortexmt-train: {error}", file=sys.stderr)
+        return 1
+    command = shlex.join(["cortexmt-train", *(sys.argv[1:] if argv is None else argv)])
+    (workdir / "command.txt").parent.mkdir(parents=True, exist_ok=True)
+    (workdir / "command.txt").write_text(command + "\n")
+    best = run(config, data, workdir)
+    if args.export:
+        write_atomically(args.export, lambda tmp: Path(tmp).write_bytes(best.read_bytes()))
+        print(f"exported {best} -> {args.export}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,170 @@
+"""Training the adapter policy: frame sharing, sampling, checkpoints, resume, the agent."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from cortexmt.agents import TaskInfo
+from cortexmt.policies import encoders
+from cortexmt.policies.adapters.checkpoint import load_policy, save_policy
+from cortexmt.policies.encoders import CheckpointError, EncoderSpec, Preprocessing, ViTConfig
+
+SMALL = ViTConfig(image_size=32, patch_size=16, width=32, depth=2, heads=2)
+TASKS = ("dmc-reacher-easy", "metaworld-hammer")
+
+
+@pytest.fixture
+def small_encoder(monkeypatch):
+    spec = EncoderSpec("small-test", SMALL, Preprocessing(None, 32), "safetensors", None, "test")
+    monkeypatch.setitem(encoders.ENCODERS, spec.name, spec)
+    return encoders.make_encoder("small-test", pretrained=False)
+
+
+def fake_episode(seed, steps):
+    rng = np.random.default_rng(seed)
+    return {
+        "frames": rng.integers(0, 256, (steps + 1, 32, 32, 3), dtype=np.uint8),
+        "proprio": rng.normal(size=(steps + 1, 30)).astype(np.float32),
+        "actions": rng.uniform(-1, 1, (steps, 30)).astype(np.float32),
+        "rewards": np.zeros(steps),
+        "success": np.zeros(steps + 1, bool),
+        "seed": np.asarray(seed),
+    }
+
+
+@pytest.fixture
+def data(monkeypatch):
+    import cortexmt.datasets as datasets
+
+    episodes = {
+        task: [fake_episode(10 * i + j, 12 + j) for j in range(2)] for i, task in enumerate(TASKS)
+    }
+    monkeypatch.setattr(
+        datasets, "load_episodes", lambda task, size=96, home=None: episodes[encoders_task(task)]
+    )
+    return datasets.DemoWindows(TASKS)
+
+
+def encoders_task(task):
+    from cortexmt.catalogue import get_task
+
+    return get_task(task).name
+
+
+def config(**overrides):
+    from cortexmt.policies.adapters.training import TrainConfig
+
+    values = dict(tasks=TASKS, epochs=2, batch_size=8, chunk=4, steps_per_epoch=3)
+    return TrainConfig(**{**values, **overrides})
+
+
+def test_sharing_frames_gives_the_same_actions_as_encoding_every_window(data, small_encoder):
+    from cortexmt.policies.adapters.training import (
+        build_policy,
+        embedding_rows,
+        shared_forward,
+        stacked_forward,
+    )
+
+    policy = build_policy(config(), small_encoder).eval()
+    index = np.array([0, 1, 2, 3, 20, 21, 22, 23])
+    rows = embedding_rows(TASKS)
+    with torch.no_grad():
+        shared = shared_forward(policy, data, index, rows)
+        stacked = stacked_forward(policy, data, index, rows)
+    torch.testing.assert_close(shared, stacked, rtol=1e-5, atol=1e-5)
+
+
+def test_embedding_rows_are_known_task_indices_not_positions():
+    from cortexmt.catalogue import CATALOGUE
+    from cortexmt.policies.adapters.training import embedding_rows
+
+    assert embedding_rows(TASKS).tolist() == [CATALOGUE.index(t) for t in TASKS]
+    assert embedding_rows(TASKS).tolist() != [0, 1]
+
+
+def test_chunks_never_cross_an_episode(data):
+    from cortexmt.policies.adapters.training import ChunkSampler
+
+    sampler = ChunkSampler(data.windows, 4)
+    episode = np.cumsum(data.windows[:, 0] == data.windows[:, -1])
+    for seed in range(20):
+        index = sampler.batch(16, np.random.default_rng(seed)).reshape(-1, 4)
+        assert all(len(set(episode[chunk])) == 1 for chunk in index)
+        assert (np.diff(index, axis=1) == 1).all()
+
+
+def test_resume_ends_where_an_uninterrupted_run_ends(data, small_encoder, tmp_path):
+    from cortexmt.policies.adapters.training import Trainer
+
+    straight = Trainer(config(), data, tmp_path / "a", small_encoder)
+    for _ in range(2):
+        straight.train_epoch(progress=False)
+        straight.save()
+    first = Trainer(config(), data, tmp_path / "b", small_encoder)
+    first.train_epoch(progress=False)
+    first.save()
+    resumed = Trainer(config(), data, tmp_path / "b", small_encoder)
+    assert resumed.resume() and resumed.epoch == 1
+    resumed.train_epoch(progress=False)
+    for key, value in straight.policy.state_dict().items():
+        assert torch.equal(value, resumed.policy.state_dict()[key]), key
+
+
+def test_checkpoint_round_trip_and_encoder_check(data, small_encoder, tmp_path):
+    from cortexmt.policies.adapters.training import build_policy
+
+    policy = build_policy(config(), small_encoder).eval()
+    path = save_policy(tmp_path / "p.safetensors", policy, {"epoch": 1})
+    loaded, metadata = load_policy(path, encoder=small_encoder)
+    assert metadata["extra"] == {"epoch": 1}
+    for key, value in policy.trainable_state_dict().items():
+        assert torch.equal(value, loaded.trainable_state_dict()[key])
+    assert not any(k.startswith("encoder.") for k in loaded.trainable_state_dict())
+    other = encoders.make_encoder("mae-tiny-cortexmt", pretrained=False)
+    with pytest.raises(CheckpointError, match="trained on encoder"):
+        load_policy(path, encoder=other)
+
+
+def test_agent_reuses_frames_and_matches_a_full_encode(data, small_encoder, tmp_path, monkeypatch):
+    from cortexmt.policies.adapters.agent import AdaptersAgent
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+    from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+
+    torch.manual_seed(0)
+    policy = AdaptersPolicy(AdaptersConfig(encoder="small-test", embedding_dim=8), small_encoder)
+    path = save_policy(tmp_path / "p.safetensors", policy.eval())
+    agent = AdaptersAgent(str(path))
+    calls = []
+    original = agent._represent
+    monkeypatch.setattr(agent, "_represent", lambda f: calls.append(len(f)) or original(f))
+    agent.reset(TaskInfo.of("metaworld-hammer"), [0, 1])
+    frames = np.random.default_rng(0).integers(0, 256, (6, 2, 32, 32, 3), dtype=np.uint8)
+    proprio = np.zeros((2, 30), np.float32)
+    for step in range(4):
+        history = [frames[max(step + k - 2, 0)] for k in range(3)]
+        pixels = np.stack(history, axis=1)
+        actions = agent.act({"pixels": pixels, "proprio": proprio})
+        with torch.no_grad():
+            e = policy.task_embedding(torch.full((2,), 11))
+            expected = policy(torch.from_numpy(pixels), torch.from_numpy(proprio), e)
+        np.testing.assert_allclose(actions, expected.clamp(-1, 1).numpy(), atol=1e-5)
+    assert calls == [2, 2, 2, 2, 2, 2]  # three frames at reset, then only the newest
+
+
+def test_unseen_tasks_need_an_adapted_embedding(small_encoder, tmp_path):
+    from cortexmt.policies.adapters.agent import AdaptersAgent
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+    from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+
+    policy = AdaptersPolicy(AdaptersConfig(encoder="small-test", embedding_dim=8), small_encoder)
+    agent = AdaptersAgent(str(save_policy(tmp_path / "p.safetensors", policy)))
+    with pytest.raises(ValueError, match="unseen task"):
+        agent.reset(TaskInfo.of("metaworld-door-open"), [0])
+
+
+def test_batch_must_hold_whole_chunks():
+    with pytest.raises(ValueError, match="multiple of chunk"):
+        config(batch_size=10, chunk=4)
