@@ -27,7 +27,7 @@ import torch
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import CATALOGUE
 from cortexmt.policies.adapters.checkpoint import load_policy, save_policy
-from cortexmt.policies.adapters.configuration_adapters import PRESETS, AdaptersConfig, preset
+from cortexmt.policies.adapters.configuration_adapters import PRESETS, preset
 from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, masked_mse
 from cortexmt.policies.encoders import make_encoder
 from cortexmt.provenance import cortexmt_home, git_commit
