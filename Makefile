@@ -20,9 +20,6 @@ $(BIN)/.installed: pyproject.toml
 	# does not load beside the 2.13.0 CPU build (`torchvision::nms does not exist`); 2.14.1
 	# with 0.29.1 does (a CUDA build that runs on the CPU; ~90 s to install from disk).
 	$(BIN)/pip install --quiet torch==2.14.1 torchvision==0.29.1
-	# That build bundles triton (GPU kernels only), whose own LLVM clashes with the one in
-	# Mesa's software renderer: importing it after an osmesa context exists segfaults.
-	$(BIN)/pip uninstall --quiet --yes triton
 	$(BIN)/pip install --quiet -e '.[test]'
 	touch $@
 

@@ -23,6 +23,12 @@ if "MUJOCO_GL" not in os.environ:
         )
 if os.environ["MUJOCO_GL"] == "osmesa":
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
+    # triton (bundled with CUDA builds of torch, GPU kernels only) carries its own LLVM,
+    # which clashes with the one in Mesa's software renderer: importing it once an osmesa
+    # context exists segfaults. With software rendering there is no GPU for it to serve,
+    # so torch is told it is absent (torch treats a failed import as "no triton").
+    if "triton" not in sys.modules:
+        sys.modules["triton"] = None
 
 # The GL backend must be chosen before MuJoCo is imported, hence the late imports.
 # ruff: noqa: E402

@@ -19,7 +19,7 @@ import os
 import shutil
 import tempfile
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from multiprocessing import get_context
@@ -403,29 +403,53 @@ class DemoWindows:
     def __init__(
         self, tasks: Sequence[str], image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None
     ) -> None:
-        frames, proprio, actions, masks, windows, task_ids = [], [], [], [], [], []
+        self._build({task: load_episodes(get_task(task).name, image_size, home) for task in tasks})
+
+    @classmethod
+    def from_episodes(cls, episodes: Mapping[str, list[dict[str, np.ndarray]]]) -> DemoWindows:
+        """Samples from episodes already in memory, by task (tests, benchmarks)."""
+        windows = cls.__new__(cls)
+        windows._build(episodes)
+        return windows
+
+    def _build(self, episodes: Mapping[str, list[dict[str, np.ndarray]]]) -> None:
+        proprio, actions, masks, windows, task_ids, frame_counts = [], [], [], [], [], []
         offset = 0
-        for task_id, task in enumerate(tasks):
+        for task_id, (task, task_episodes) in enumerate(episodes.items()):
             spec = get_task(task)
-            for episode in load_episodes(spec.name, image_size, home):
+            for episode in task_episodes:
                 steps = len(episode["actions"])
                 t = np.arange(steps)
                 offsets = np.arange(1 - FRAME_STACK, 1)
                 windows.append(offset + np.maximum(t[:, None] + offsets[None, :], 0))
-                frames.append(episode["frames"])
                 proprio.append(episode["proprio"][:steps])
                 actions.append(episode["actions"])
                 masks.append(np.tile(np.asarray(spec.action_mask), (steps, 1)))
                 task_ids.append(np.full(steps, task_id))
+                frame_counts.append(len(episode["frames"]))
                 offset += len(episode["frames"])
         if not windows:
-            raise DatasetError(f"no episodes for {list(tasks)}")
-        self.frames = np.concatenate(frames)
+            raise DatasetError(f"no episodes for {list(episodes)}")
+        self.frames = self._gather_frames(episodes, offset)
         self.windows = np.concatenate(windows)
         self.proprio = np.concatenate(proprio)
         self.actions = np.concatenate(actions)
         self.action_masks = np.concatenate(masks)
         self.task_ids = np.concatenate(task_ids)
+
+    @staticmethod
+    def _gather_frames(episodes, total: int) -> np.ndarray:
+        """One array of every frame; the pages fill as the episodes' own arrays are read,
+        so the peak is about one copy of the frames, not two."""
+        first = next(e for task in episodes.values() for e in task)["frames"]
+        frames = np.empty((total, *first.shape[1:]), dtype=first.dtype)
+        row = 0
+        for task_episodes in episodes.values():
+            for episode in task_episodes:
+                count = len(episode["frames"])
+                frames[row : row + count] = episode["frames"]
+                row += count
+        return frames
 
     def __len__(self) -> int:
         return len(self.windows)

@@ -123,3 +123,21 @@ def test_random_initialisation_depends_on_the_seed_only():
 def test_config_rejects_patches_that_do_not_tile_the_image():
     with pytest.raises(ValueError, match="multiple of patch_size"):
         ViTConfig(image_size=100, patch_size=16)
+
+
+def test_torch_models_run_after_software_rendering():
+    """A DMC frame rendered with osmesa, then a timm forward: the triton/LLVM clash segfaulted."""
+    import subprocess
+    import sys
+
+    script = (
+        "import cortexmt, gymnasium as gym, torch\n"
+        "env = gym.make('CortexMT/dmc-reacher-easy-v0', image_size=32); env.reset(seed=0)\n"
+        "import torch._dynamo\n"
+        "from cortexmt.policies.encoders import make_encoder\n"
+        "e = make_encoder('mae-tiny-cortexmt', pretrained=False)\n"
+        "print(e.encode_frames(torch.zeros(1, 96, 96, 3, dtype=torch.uint8)).cls.shape)\n"
+    )
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "torch.Size([1, 192])" in done.stdout

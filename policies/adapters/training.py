@@ -42,7 +42,7 @@ class TrainConfig:
     epochs: int = 6
     batch_size: int = 64
     #: Consecutive samples per run inside a batch (they share frames).
-    chunk: int = 8
+    chunk: int = 16
     lr: float = 3e-4
     seed: int = 0
     val_every: int = 2
@@ -235,6 +235,12 @@ def run(config: TrainConfig, data, workdir: Path, progress: bool = True, encoder
     return best
 
 
+def peak_rss_gb() -> float:
+    import resource
+
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2)
+
+
 def _tasks_mean(results: dict) -> float:
     return float(np.mean([task["mean"] for task in results["tasks"].values()]))
 
@@ -242,7 +248,7 @@ def _tasks_mean(results: dict) -> float:
 def _append(path: Path, row: dict) -> None:
     rows = read_log(path) if path.exists() else []
     rows = [r for r in rows if int(r["epoch"]) != row["epoch"]] + [row]
-    keys = ["epoch", "loss", "seconds", "val_tasks_avg"]
+    keys = ["epoch", "loss", "seconds", "peak_rss_gb", "val_tasks_avg"]
 
     def write(tmp):
         with open(tmp, "w", newline="") as stream:

@@ -1,0 +1,105 @@
+"""Adapter-policy training throughput: frame sharing vs encoding three frames per sample.
+
+Same policy (the reference ``c-middle-c-top`` preset on the cpu-scale encoder), same
+batches (runs of ``--chunk`` consecutive samples), one run: the shared path encodes each
+distinct frame of a batch once, the stacked path encodes the three frames of every sample.
+Prints training samples/s for both, their ratio, and the process's peak memory.
+
+    python benchmarks/train.py [--batch 64] [--chunk 16] [--steps 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import sys
+import time
+
+import numpy as np
+import torch
+
+from cortexmt.catalogue import CATALOGUE
+from cortexmt.datasets import DemoWindows
+from cortexmt.policies.adapters.modeling_adapters import masked_mse
+from cortexmt.policies.adapters.training import (
+    ChunkSampler,
+    TrainConfig,
+    build_policy,
+    embedding_rows,
+    shared_forward,
+    stacked_forward,
+)
+from cortexmt.policies.encoders import make_encoder
+from cortexmt.provenance import git_commit
+
+
+def synthetic_demos(tasks, episodes=2, steps=200, size=96):
+    rng = np.random.default_rng(0)
+    return {
+        task: [
+            {
+                "frames": rng.integers(0, 256, (steps + 1, size, size, 3), dtype=np.uint8),
+                "proprio": np.zeros((steps + 1, 30), np.float32),
+                "actions": rng.uniform(-1, 1, (steps, 30)).astype(np.float32),
+            }
+            for _ in range(episodes)
+        ]
+        for task in tasks
+    }
+
+
+def samples_per_second(policy, data, forward, batches, rows) -> float:
+    optimiser = torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
+    policy.train()
+
+    def step(index):
+        loss = masked_mse(
+            forward(policy, data, index, rows),
+            torch.from_numpy(data.actions[index]),
+            torch.from_numpy(data.action_masks[index]),
+        )
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+
+    step(batches[0])  # warm-up
+    start = time.perf_counter()
+    for index in batches[1:]:
+        step(index)
+    return sum(len(b) for b in batches[1:]) / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--batch", type=int, default=64)
+    parser.add_argument("--chunk", type=int, default=16)
+    parser.add_argument("--steps", type=int, default=6)
+    args = parser.parse_args()
+    tasks = tuple(s.name for s in CATALOGUE.select("known"))
+    config = TrainConfig(tasks=tasks, batch_size=args.batch, chunk=args.chunk)
+    data = DemoWindows.from_episodes(synthetic_demos(tasks))
+    rows = embedding_rows(tasks)
+    sampler = ChunkSampler(data.windows, args.chunk)
+    generator = np.random.default_rng(0)
+    batches = [sampler.batch(args.batch, generator) for _ in range(args.steps + 1)]
+    distinct = np.mean([len(np.unique(data.windows[b])) for b in batches])
+    print(
+        f"# adapter training throughput; commit {git_commit()[:10]}, torch {torch.__version__}, "
+        f"{torch.get_num_threads()} threads, {len(os.sched_getaffinity(0))} cores"
+    )
+    print(
+        f"command: `python {' '.join(sys.argv)}`; batch {args.batch} = runs of {args.chunk} "
+        f"consecutive samples; {distinct:.0f} distinct frames per batch vs {3 * args.batch}\n"
+    )
+    policy = build_policy(config, make_encoder("mae-tiny-cortexmt", pretrained=False))
+    shared = samples_per_second(policy, data, shared_forward, batches, rows)
+    stacked = samples_per_second(policy, data, stacked_forward, batches, rows)
+    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    print("| forward | samples/s |\n|---|---|")
+    print(f"| shared frames | {shared:.1f} |\n| 3 frames per sample | {stacked:.1f} |")
+    print(f"\nshared / stacked: {shared / stacked:.2f}x; peak memory {peak_gb:.2f} GB")
+
+
+if __name__ == "__main__":
+    main()
