@@ -168,3 +168,19 @@ def test_unseen_tasks_need_an_adapted_embedding(small_encoder, tmp_path):
 def test_batch_must_hold_whole_chunks():
     with pytest.raises(ValueError, match="multiple of chunk"):
         config(batch_size=10, chunk=4)
+
+
+def test_embedding_search_changes_no_weight_and_fits_the_demos(data, small_encoder):
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+    from cortexmt.policies.adapters.fewshot import SearchConfig, search_embedding
+    from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+
+    torch.manual_seed(0)
+    policy = AdaptersPolicy(AdaptersConfig(encoder="small-test", embedding_dim=8), small_encoder)
+    data.actions[:] = 0.7  # a behaviour the embedding alone can express
+    before = {k: v.clone() for k, v in policy.state_dict().items()}
+    embedding, losses = search_embedding(policy, data, SearchConfig(steps=150, chunk=4))
+    for key, value in policy.state_dict().items():
+        assert torch.equal(value, before[key]), key
+    assert embedding.shape == (8,) and embedding.abs().sum() > 0
+    assert np.mean(losses[-5:]) < 0.75 * np.mean(losses[:5])
