@@ -184,3 +184,28 @@ def test_embedding_search_changes_no_weight_and_fits_the_demos(data, small_encod
         assert torch.equal(value, before[key]), key
     assert embedding.shape == (8,) and embedding.abs().sum() > 0
     assert np.mean(losses[-5:]) < 0.75 * np.mean(losses[:5])
+
+
+def test_single_task_policies_train_save_and_act(data, small_encoder, tmp_path):
+    from cortexmt.policies.single_task.agent import SingleTaskAgent
+    from cortexmt.policies.single_task.training import (
+        SingleTaskTrainConfig,
+        build_single_task,
+        train_single_task,
+    )
+
+    policies = build_single_task(TASKS, small_encoder)
+    data.actions[:] = 0.5
+    losses = train_single_task(policies, data, SingleTaskTrainConfig(epochs=20), progress=False)
+    assert set(losses) == set(TASKS) and max(losses.values()) < 0.05
+    agent = SingleTaskAgent(str(save_policy(tmp_path / "a.safetensors", policies.eval())))
+    agent.reset(TaskInfo.of("metaworld-hammer"), [0, 1])
+    hammer = np.flatnonzero(data.task_ids == 1)[5:7]
+    pixels = data.frames[data.windows[hammer]]  # two training windows of the task
+    actions = agent.act({"pixels": pixels, "proprio": np.zeros((2, 30), np.float32)})
+    with torch.no_grad():
+        features = policies.features(torch.from_numpy(pixels.reshape(-1, 32, 32, 3)))
+        expected = policies.act("metaworld-hammer", features.reshape(2, 3, -1), torch.zeros(2, 30))
+    np.testing.assert_allclose(actions, expected.clamp(-1, 1).numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match="no single-task policy for adroit-pen"):
+        agent.reset(TaskInfo.of("adroit-pen"), [0])

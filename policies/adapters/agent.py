@@ -1,9 +1,6 @@
 """The ``adapters`` agent: the trained policy behind the harness's :class:`Agent` interface.
 
-Within an episode the task embedding is fixed, so a frame's representation depends on the
-frame alone: each step encodes only the newest frame and reuses the two before (checked
-against the raw frames, so a caller that skips steps gets a full re-encode, never stale
-features).
+Each step encodes only the newest frame (:class:`~cortexmt.policies.frame_history.FrameHistory`).
 """
 
 from __future__ import annotations
@@ -18,6 +15,7 @@ import torch
 from cortexmt.agents import Agent, TaskInfo
 from cortexmt.catalogue import FRAME_STACK
 from cortexmt.policies.adapters.checkpoint import load_policy
+from cortexmt.policies.frame_history import FrameHistory
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 DEFAULT_CHECKPOINT = WEIGHTS_DIR / "adapters-cpu.safetensors"
@@ -34,12 +32,11 @@ class AdaptersAgent(Agent):
                 "or pass --checkpoint"
             )
         self.path = path
-        self.policy, self.metadata = load_policy(path)
+        self.policy, self.metadata = load_policy(path, kind="adapters")
         #: Embeddings found by few-shot adaptation, by task name.
         self.adapted: dict[str, torch.Tensor] = {}
         self._embedding: torch.Tensor | None = None
-        self._history: list[torch.Tensor] = []
-        self._last_frames: np.ndarray | None = None
+        self._history = FrameHistory()
 
     def config(self) -> dict[str, Any]:
         return {"checkpoint": str(self.path), **self.policy.config.to_dict()}
@@ -58,24 +55,13 @@ class AdaptersAgent(Agent):
         self, task: TaskInfo, seeds: Sequence[int], simulators: Sequence[Any] | None = None
     ) -> None:
         self._embedding = self.task_embedding(task).expand(len(seeds), -1)
-        self._history, self._last_frames = [], None
+        self._history.reset()
 
     @torch.no_grad()
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         pixels = observations["pixels"]
-        newest = pixels[:, -1]
-        continues = (
-            self._last_frames is not None
-            and len(self._history) == FRAME_STACK
-            and np.array_equal(pixels[:, -2], self._last_frames)
-        )
-        if continues:
-            self._history = self._history[1:] + [self._represent(newest)]
-        else:
-            self._history = [self._represent(pixels[:, i]) for i in range(FRAME_STACK)]
-        self._last_frames = newest.copy()
         batch = len(pixels)
-        reps = torch.cat(self._history)  # frame-major: row i*batch + b
+        reps = torch.cat(self._history.update(pixels, self._represent))  # row i*batch + b
         windows = torch.arange(FRAME_STACK)[None, :] * batch + torch.arange(batch)[:, None]
         proprio = torch.from_numpy(np.asarray(observations["proprio"], dtype=np.float32))
         actions = self.policy.act_from_representations(reps, windows, proprio, self._embedding)

@@ -1,9 +1,10 @@
 """Agent checkpoints: the trained weights in safetensors, the frozen encoder by reference.
 
 A checkpoint file holds every trained tensor (adapters, aggregation, policy, task
-embeddings) and, in its metadata, the configuration and the encoder's name and weights
-digest. Loading rebuilds the encoder from its own weights and refuses a different file
-than the one the agent was trained on.
+embeddings) and, in its metadata, the model kind, its configuration and the encoder's name
+and weights digest. Loading rebuilds the encoder from its own weights and refuses a
+different file than the one the agent was trained on. Used by every frozen-encoder agent
+(``adapters``, ``single-task-cls``).
 """
 
 from __future__ import annotations
@@ -13,16 +14,37 @@ from pathlib import Path
 from typing import Any
 
 from cortexmt.atomic import write_atomically
-from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
-from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
 from cortexmt.policies.encoders import CheckpointError, FrozenViT, make_encoder
 
 
-def save_policy(path: str | Path, policy: AdaptersPolicy, extra: dict[str, Any] | None = None):
+def _kinds() -> dict[str, tuple[type, type]]:
+    """Model kind -> (config class, model class); imported here to keep loading lazy."""
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+    from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+    from cortexmt.policies.single_task.modeling_single_task import (
+        SingleTaskConfig,
+        SingleTaskPolicies,
+    )
+
+    return {
+        "adapters": (AdaptersConfig, AdaptersPolicy),
+        "single-task-cls": (SingleTaskConfig, SingleTaskPolicies),
+    }
+
+
+def kind_of(policy) -> str:
+    for kind, (_, model_class) in _kinds().items():
+        if isinstance(policy, model_class):
+            return kind
+    raise TypeError(f"no checkpoint kind for {type(policy).__name__}")
+
+
+def save_policy(path: str | Path, policy, extra: dict[str, Any] | None = None):
     from safetensors.torch import save_file
 
     tensors = {k: v.detach().contiguous() for k, v in policy.trainable_state_dict().items()}
     metadata = {
+        "kind": kind_of(policy),
         "config": json.dumps(policy.config.to_dict()),
         "encoder": json.dumps(policy.encoder.reference),
         "extra": json.dumps(extra or {}),
@@ -38,22 +60,32 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
             raw = handle.metadata() or {}
     except (SafetensorError, OSError) as error:
         raise CheckpointError(f"{path}: not a readable agent checkpoint ({error})") from None
-    missing = {"config", "encoder"} - set(raw)
+    missing = {"kind", "config", "encoder"} - set(raw)
     if missing:
-        raise CheckpointError(f"{path}: not an adapters checkpoint (no {sorted(missing)} metadata)")
-    return {key: json.loads(value) for key, value in raw.items()}
+        raise CheckpointError(f"{path}: not an agent checkpoint (no {sorted(missing)} metadata)")
+    return {key: value if key == "kind" else json.loads(value) for key, value in raw.items()}
 
 
 def load_policy(
     path: str | Path,
     encoder: FrozenViT | None = None,
     encoder_weights: str | Path | None = None,
-) -> tuple[AdaptersPolicy, dict[str, Any]]:
-    """The policy in eval mode and its metadata; ``encoder_weights`` for paper-scale encoders."""
+    kind: str | None = None,
+):
+    """The policy in eval mode and its metadata; ``encoder_weights`` for paper-scale encoders.
+
+    ``kind`` (``adapters``, ``single-task-cls``) refuses a checkpoint of another model.
+    """
     from safetensors.torch import load_file
 
     metadata = read_metadata(path)
-    config = AdaptersConfig.from_dict(metadata["config"])
+    kinds = _kinds()
+    if metadata["kind"] not in kinds or (kind is not None and metadata["kind"] != kind):
+        raise CheckpointError(
+            f"{path}: a {metadata['kind']!r} checkpoint, expected {kind or sorted(kinds)}"
+        )
+    config_class, model_class = kinds[metadata["kind"]]
+    config = config_class.from_dict(metadata["config"])
     reference = metadata["encoder"]
     if encoder is None:
         pretrained = reference["weights_sha256"] is not None
@@ -62,7 +94,7 @@ def load_policy(
         raise CheckpointError(
             f"{path}: trained on encoder {reference}, but the encoder given is {encoder.reference}"
         )
-    policy = AdaptersPolicy(config, encoder)
+    policy = model_class(config, encoder)
     state = load_file(path)
     missing, unexpected = policy.load_state_dict(state, strict=False)
     missing = [k for k in missing if not k.startswith("encoder.")]

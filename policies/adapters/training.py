@@ -198,10 +198,15 @@ class Trainer:
 
 
 def validate(checkpoint: Path, config: TrainConfig, out: Path) -> dict:
+    return validate_agent("adapters", checkpoint, config, out)
+
+
+def validate_agent(agent: str, checkpoint: Path, config: TrainConfig, out: Path) -> dict:
+    """Scores ``checkpoint`` on validation seeds through the harness (journalled, resumable)."""
     from cortexmt.evaluation import EvalConfig, evaluate
 
     eval_config = EvalConfig(
-        agent="adapters",
+        agent=agent,
         tasks=config.tasks,
         split="val",
         episodes=config.val_episodes,
@@ -239,6 +244,38 @@ def peak_rss_gb() -> float:
     import resource
 
     return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20, 2)
+
+
+def run_single_task(config: TrainConfig, data, workdir: Path) -> Path:
+    """Row (a): cached CLS features, one MLP per task, then one validation run."""
+    from cortexmt.policies.single_task.training import (
+        SingleTaskTrainConfig,
+        build_single_task,
+        train_single_task,
+    )
+
+    train_config = SingleTaskTrainConfig(
+        epochs=config.epochs, batch_size=config.batch_size, lr=config.lr, seed=config.seed
+    )
+    policies = build_single_task(config.tasks, make_encoder(preset(config.preset).encoder))
+    start = time.perf_counter()
+    losses = train_single_task(policies, data, train_config)
+    path = save_policy(
+        workdir / "best.safetensors",
+        policies.eval(),
+        {"train": asdict(train_config), "commit": git_commit(), "final_losses": losses},
+    )
+    results = validate_agent("single-task-cls", path, config, workdir / "val.json")
+    row = {
+        "epoch": config.epochs,
+        "loss": round(float(np.mean(list(losses.values()))), 6),
+        "seconds": round(time.perf_counter() - start, 1),
+        "peak_rss_gb": peak_rss_gb(),
+        "val_tasks_avg": round(_tasks_mean(results), 3),
+    }
+    _append(workdir / "log.csv", row)
+    print(json.dumps(row), flush=True)
+    return path
 
 
 def _tasks_mean(results: dict) -> float:
@@ -307,7 +344,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--agent", default="adapters", choices=["adapters"])
+    parser.add_argument("--agent", default="adapters", choices=["adapters", "single-task-cls"])
     parser.add_argument("--preset", default=TrainConfig.preset, choices=list(PRESETS))
     add_tasks_argument(parser)
     defaults = TrainConfig()
@@ -338,16 +375,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except ValueError as error:
         parser.error(str(error))
-    workdir = args.workdir or cortexmt_home() / "train" / f"{args.agent}-{args.preset}-s{args.seed}"
+    name = args.preset if args.agent == "adapters" else args.agent
+    workdir = args.workdir or cortexmt_home() / "train" / f"{name}-s{args.seed}"
     try:
         data = DemoWindows(config.tasks)
     except DatasetError as error:
         print(f"cortexmt-train: {error}", file=sys.stderr)
         return 1
     command = shlex.join(["cortexmt-train", *(sys.argv[1:] if argv is None else argv)])
-    (workdir / "command.txt").parent.mkdir(parents=True, exist_ok=True)
+    workdir.mkdir(parents=True, exist_ok=True)
     (workdir / "command.txt").write_text(command + "\n")
-    best = run(config, data, workdir)
+    if args.agent == "single-task-cls":
+        best = run_single_task(config, data, workdir)
+    else:
+        best = run(config, data, workdir)
     if args.export:
         write_atomically(args.export, lambda tmp: Path(tmp).write_bytes(best.read_bytes()))
         print(f"exported {best} -> {args.export}")

@@ -1,0 +1,55 @@
+"""The ``single-task-cls`` agent (row (a)): the task's own policy on frozen CLS features."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from cortexmt.agents import Agent, TaskInfo
+from cortexmt.policies.adapters.checkpoint import load_policy
+from cortexmt.policies.frame_history import FrameHistory
+
+DEFAULT_CHECKPOINT = (
+    Path(__file__).resolve().parent.parent / "weights" / "single-task-cls-cpu.safetensors"
+)
+
+
+class SingleTaskAgent(Agent):
+    needs_pixels = True
+
+    def __init__(self, checkpoint: str | None = None) -> None:
+        path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+        if not path.exists():
+            raise FileNotFoundError(
+                f"no single-task-cls checkpoint at {path}; train one with "
+                "`cortexmt-train --agent single-task-cls` or pass --checkpoint"
+            )
+        self.path = path
+        self.policy, self.metadata = load_policy(path, kind="single-task-cls")
+        self._task: str | None = None
+        self._history = FrameHistory()
+
+    def config(self) -> dict[str, Any]:
+        return {"checkpoint": str(self.path), **self.policy.config.to_dict()}
+
+    def reset(
+        self, task: TaskInfo, seeds: Sequence[int], simulators: Sequence[Any] | None = None
+    ) -> None:
+        if task.name not in self.policy.config.tasks:
+            raise ValueError(f"no single-task policy for {task.name} in {self.path}")
+        self._task = task.name
+        self._history.reset()
+
+    @torch.no_grad()
+    def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
+        reps = self._history.update(observations["pixels"], self._represent)
+        proprio = torch.from_numpy(np.asarray(observations["proprio"], dtype=np.float32))
+        actions = self.policy.act(self._task, torch.stack(reps, dim=1), proprio)
+        return actions.clamp(-1.0, 1.0).numpy()
+
+    def _represent(self, frames: np.ndarray) -> torch.Tensor:
+        return self.policy.features(torch.from_numpy(np.ascontiguousarray(frames)))

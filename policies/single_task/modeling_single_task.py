@@ -1,0 +1,77 @@
+"""Single-task policies on frozen CLS features (the paper's row (a)).
+
+The encoder is frozen and has no adapters, so a frame's feature never changes: training
+encodes every frame once (:func:`encode_all`) and fits each task's MLP on the cached
+features, which takes minutes rather than hours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import nn
+
+from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, FRAME_STACK, PROPRIO_SIZE
+from cortexmt.policies.encoders import FrozenViT
+
+
+@dataclass(frozen=True)
+class SingleTaskConfig:
+    encoder: str = "mae-tiny-cortexmt"
+    hidden: tuple[int, ...] = (256, 256, 256)
+    tasks: tuple[str, ...] = tuple(s.name for s in CATALOGUE.select("known"))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> SingleTaskConfig:
+        return cls(**{**values, "hidden": tuple(values["hidden"]), "tasks": tuple(values["tasks"])})
+
+
+def task_key(task: str) -> str:
+    return task.replace("-", "_")  # module names cannot hold dashes
+
+
+class SingleTaskPolicies(nn.Module):
+    def __init__(self, config: SingleTaskConfig, encoder: FrozenViT) -> None:
+        super().__init__()
+        self.config, self.encoder = config, encoder
+        width = encoder.width
+        self.heads = nn.ModuleDict()
+        for task in config.tasks:
+            size = FRAME_STACK * width + PROPRIO_SIZE
+            layers: list[nn.Module] = [nn.BatchNorm1d(size)]
+            for hidden in config.hidden:
+                layers += [nn.Linear(size, hidden), nn.ReLU()]
+                size = hidden
+            layers.append(nn.Linear(size, ACTION_SIZE))
+            self.heads[task_key(task)] = nn.Sequential(*layers)
+
+    @torch.no_grad()
+    def features(self, frames: torch.Tensor) -> torch.Tensor:
+        """uint8 ``(N, H, W, 3)`` -> CLS features ``(N, width)``."""
+        return self.encoder.encode_frames(frames).cls
+
+    def act(self, task: str, features: torch.Tensor, proprio: torch.Tensor) -> torch.Tensor:
+        """``features`` ``(B, 3, width)`` oldest frame first -> actions ``(B, 30)``."""
+        r0, r1, r2 = features.unbind(dim=1)
+        return self.heads[task_key(task)](torch.cat([r2 - r1, r1 - r0, r2, proprio], dim=1))
+
+    def trainable_state_dict(self) -> dict[str, torch.Tensor]:
+        return {k: v for k, v in self.state_dict().items() if not k.startswith("encoder.")}
+
+
+@torch.no_grad()
+def encode_all(encoder: FrozenViT, frames: np.ndarray, batch: int = 256, progress=False):
+    """CLS features of every frame, computed once (the cache training reads)."""
+    from tqdm import tqdm
+
+    chunks = []
+    for start in tqdm(
+        range(0, len(frames), batch), desc="encoding frames", unit="batch", disable=not progress
+    ):
+        chunks.append(encoder.encode_frames(torch.from_numpy(frames[start : start + batch])).cls)
+    return torch.cat(chunks)
