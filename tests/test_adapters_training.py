@@ -209,3 +209,28 @@ def test_single_task_policies_train_save_and_act(data, small_encoder, tmp_path):
     np.testing.assert_allclose(actions, expected.clamp(-1, 1).numpy(), atol=1e-5)
     with pytest.raises(ValueError, match="no single-task policy for adroit-pen"):
         agent.reset(TaskInfo.of("adroit-pen"), [0])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("agent", ["adapters", "single-task-cls"])
+def test_frozen_encoder_agents_run_in_the_harness(agent, tmp_path):
+    """Checkpoints on the (randomly initialised) cpu-scale encoder, scored end to end."""
+    from cortexmt.evaluation import EvalConfig, evaluate
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+    from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+    from cortexmt.policies.single_task.training import build_single_task
+
+    encoder = encoders.make_encoder("mae-tiny-cortexmt", pretrained=False)
+    task = "adroit-pen"  # 100 steps: the shortest episodes
+    if agent == "adapters":
+        model = AdaptersPolicy(AdaptersConfig(embedding_dim=8), encoder)
+    else:
+        model = build_single_task([task], encoder)
+    path = save_policy(tmp_path / "agent.safetensors", model.eval())
+    config = EvalConfig(agent=agent, tasks=(task,), split="val", episodes=2, batch_size=2,
+                        checkpoint=str(path))
+    results = evaluate(config, tmp_path / "r.json", progress=False)
+    assert len(results["tasks"][task]["episodes"]) == 2
+    assert results["config"]["checkpoint"] == str(path)
+    again = evaluate(config, tmp_path / "again.json", progress=False)
+    assert again["tasks"][task]["episodes"] == results["tasks"][task]["episodes"]
