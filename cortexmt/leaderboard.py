@@ -155,6 +155,10 @@ def _cell(value: float | None) -> str:
     return "—" if value is None else f"{value:.1f}"
 
 
+def _plural(count, noun: str) -> str:
+    return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
+
+
 def _agent_label(s: Submission) -> str:
     mark = " †" if s.data["privileged"] else ""
     return f"{s.data['agent']}{mark}"
@@ -189,7 +193,7 @@ def render_readme(entries: Iterable[Submission]) -> str:
             f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
             f"{s.data['split']} | {s.data['episodes_per_task']} | {cells} | "
             f"{_cell(a.get('benchmarks_avg'))} | **{_cell(a.get('tasks_avg'))}** | "
-            f"{hw.get('cpus', '?')} CPUs, {hw.get('workers', '?')} workers |"
+            f"{hw.get('cpus', '?')} CPUs, {_plural(hw.get('workers', '?'), 'worker')} |"
         )
     if not known:
         lines.append("| (no submissions yet) | | | | | | | | | |")
