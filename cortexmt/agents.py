@@ -101,14 +101,30 @@ def list_agents() -> list[str]:
     return sorted(_entry_points())
 
 
-def load_agent(name: str, checkpoint: str | None = None) -> Agent:
-    """Instantiates the agent registered as ``name``."""
+def load_agent(name: str, checkpoint: str | None = None, **options: str) -> Agent:
+    """Instantiates the agent registered as ``name``.
+
+    ``options`` (strings, from ``cortexmt-eval --agent-option KEY=VALUE``) go to the agent's
+    constructor as keyword arguments; an agent that does not take one says so.
+    """
     points = _entry_points()
     if name not in points:
         raise KeyError(
             f"no agent named {name!r}; registered agents: {', '.join(sorted(points)) or 'none'}"
         )
-    agent = points[name].load()(checkpoint=checkpoint)
+    factory = points[name].load()
+    if options:
+        import inspect
+
+        accepted = inspect.signature(factory).parameters
+        unknown = sorted(set(options) - set(accepted) - {"checkpoint"})
+        if unknown and not any(p.kind is p.VAR_KEYWORD for p in accepted.values()):
+            takes = sorted(set(accepted) - {"checkpoint"})
+            raise ValueError(
+                f"agent {name!r} takes no option {unknown[0]!r} "
+                f"(its options: {', '.join(takes) or 'none'})"
+            )
+    agent = factory(checkpoint=checkpoint, **options)
     if not isinstance(agent, Agent):
         raise TypeError(f"agent {name!r} ({points[name].value}) did not return a cortexmt Agent")
     return agent

@@ -44,6 +44,8 @@ class EvalConfig:
     split: str = "test"
     episodes: int = 100
     checkpoint: str | None = None
+    #: Keyword options for the agent's constructor, as (key, value) string pairs.
+    agent_options: tuple[tuple[str, str], ...] = ()
     workers: int = 1
     batch_size: int = 10
     image_size: int = DEFAULT_IMAGE_SIZE
@@ -79,18 +81,20 @@ class EvalConfig:
         shared = {
             k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items() if k in keys
         }
+        if self.agent_options:  # absent when unused, so older journals still resume
+            shared["agent_options"] = dict(self.agent_options)
         return {**shared, "commit": git_commit()}
 
 
 # --- one batch, in whichever process runs it ------------------------------------------
 
-_AGENTS: dict[tuple[str, str | None], Agent] = {}
+_AGENTS: dict[tuple, Agent] = {}
 
 
-def _agent(name: str, checkpoint: str | None) -> Agent:
-    key = (name, checkpoint)
+def _agent(name: str, checkpoint: str | None, options: tuple[tuple[str, str], ...] = ()) -> Agent:
+    key = (name, checkpoint, options)
     if key not in _AGENTS:
-        _AGENTS[key] = load_agent(name, checkpoint)
+        _AGENTS[key] = load_agent(name, checkpoint, **dict(options))
     return _AGENTS[key]
 
 
@@ -113,6 +117,7 @@ def run_batch(
     seeds: Sequence[int],
     image_size: int,
     video_path: str | None = None,
+    agent_options: tuple[tuple[str, str], ...] = (),
 ) -> list[dict[str, Any]]:
     """Plays one lockstep batch of episodes; returns one record per episode.
 
@@ -120,7 +125,7 @@ def run_batch(
     """
     import gymnasium as gym
 
-    agent = _agent(agent_name, checkpoint)
+    agent = _agent(agent_name, checkpoint, agent_options)
     info = TaskInfo.of(task)
     spec = info.spec
     record_video = video_path is not None
@@ -228,7 +233,15 @@ def _run_batches(config: EvalConfig, pending) -> Iterator[tuple[str, tuple[int, 
         return str(Path(config.video_dir) / f"{config.agent}_{task}_seed{first}.mp4")
 
     arguments = [
-        (config.agent, config.checkpoint, task, seeds, config.image_size, video(task, seeds))
+        (
+            config.agent,
+            config.checkpoint,
+            task,
+            seeds,
+            config.image_size,
+            video(task, seeds),
+            config.agent_options,
+        )
         for task, seeds in pending
     ]
     if config.workers == 1:
@@ -249,9 +262,10 @@ def evaluate(config: EvalConfig, out: str | Path, progress: bool = True) -> dict
 
     out = Path(out)
     journal = Journal(out.with_name(out.name + ".partial.jsonl"), config.fingerprint()).open()
-    agent = load_agent(config.agent, config.checkpoint)  # fail early on a bad name
+    # Fail early on a bad name or option; in-process batches reuse this instance.
+    agent = load_agent(config.agent, config.checkpoint, **dict(config.agent_options))
     _AGENTS.clear()
-    _AGENTS[(config.agent, config.checkpoint)] = agent  # in-process batches reuse it
+    _AGENTS[(config.agent, config.checkpoint, config.agent_options)] = agent
     batches = config.batches()
     pending = [b for b in batches if b not in journal.done]
     started = time.time()
@@ -294,6 +308,7 @@ def _results(config: EvalConfig, agent: Agent, batches, wall_time: float) -> dic
         "privileged": agent.privileged,
         "needs_pixels": agent.needs_pixels,
         "config": agent.config(),
+        "agent_options": dict(config.agent_options),
         "checkpoint": checkpoint,
         "commit": git_commit(),
         "command": config.command,

@@ -161,7 +161,9 @@ def _plural(count, noun: str) -> str:
 
 def _agent_label(s: Submission) -> str:
     mark = " †" if s.data["privileged"] else ""
-    return f"{s.data['agent']}{mark}"
+    options = s.data.get("agent_options") or {}
+    detail = f" ({', '.join(f'{k}={v}' for k, v in sorted(options.items()))})" if options else ""
+    return f"{s.data['agent']}{detail}{mark}"
 
 
 def render_readme(entries: Iterable[Submission]) -> str:

@@ -227,10 +227,52 @@ def test_frozen_encoder_agents_run_in_the_harness(agent, tmp_path):
     else:
         model = build_single_task([task], encoder)
     path = save_policy(tmp_path / "agent.safetensors", model.eval())
-    config = EvalConfig(agent=agent, tasks=(task,), split="val", episodes=2, batch_size=2,
-                        checkpoint=str(path))
+    config = EvalConfig(
+        agent=agent, tasks=(task,), split="val", episodes=2, batch_size=2, checkpoint=str(path)
+    )
     results = evaluate(config, tmp_path / "r.json", progress=False)
     assert len(results["tasks"][task]["episodes"]) == 2
     assert results["config"]["checkpoint"] == str(path)
     again = evaluate(config, tmp_path / "again.json", progress=False)
     assert again["tasks"][task]["episodes"] == results["tasks"][task]["episodes"]
+
+
+def test_test_time_ablations_draw_reproducible_embeddings(small_encoder, tmp_path):
+    from cortexmt.policies.adapters.agent import AdaptersAgent
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+    from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+
+    policy = AdaptersPolicy(AdaptersConfig(encoder="small-test", embedding_dim=8), small_encoder)
+    path = str(save_policy(tmp_path / "p.safetensors", policy))
+    table = policy.task_embedding.weight.detach()
+    hammer = TaskInfo.of("metaworld-hammer")
+    picked = AdaptersAgent(path, task_embedding="random-learned")
+    picked.reset(hammer, [500, 501, 502, 503])
+    assert all(any(torch.equal(row, t) for t in table) for row in picked._embedding)
+    rows = {tuple(row.tolist()) for row in picked._embedding}
+    assert len(rows) > 1  # a different pick per episode
+    random = AdaptersAgent(path, task_embedding="random")
+    random.reset(hammer, [500, 501])
+    first = random._embedding.clone()
+    random.reset(hammer, [500, 501])
+    assert torch.equal(first, random._embedding)
+    assert not any(torch.allclose(row, t) for row in first for t in table)
+    with pytest.raises(ValueError, match="task_embedding must be one of"):
+        AdaptersAgent(path, task_embedding="zeros")
+
+
+def test_harness_passes_agent_options_and_rejects_unknown_ones(tmp_path):
+    from cortexmt.agents import load_agent
+    from cortexmt.evaluation import EvalConfig
+
+    with pytest.raises(ValueError, match="agent 'random' takes no option 'task_embedding'"):
+        load_agent("random", task_embedding="random")
+    config = EvalConfig(
+        agent="random",
+        tasks=("dmc-reacher-easy",),
+        split="val",
+        episodes=1,
+        agent_options=(("task_embedding", "random"),),
+    )
+    assert config.fingerprint()["agent_options"] == {"task_embedding": "random"}
+    assert "agent_options" not in EvalConfig(agent="random", tasks=("adroit-pen",)).fingerprint()

@@ -29,6 +29,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--list-agents", action="store_true", help="list registered agents")
     parser.add_argument("--agent", help="a registered agent name")
     parser.add_argument("--checkpoint", help="the agent's checkpoint file, if it takes one")
+    parser.add_argument(
+        "--agent-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="an option for the agent's constructor (repeatable), e.g. task_embedding=random",
+    )
     add_tasks_argument(parser)
     parser.add_argument(
         "--split",
@@ -48,6 +55,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.agent is None:
         parser.error("--agent is required (see --list-agents)")
+    options = []
+    for item in args.agent_option:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            parser.error(f"--agent-option expects KEY=VALUE, got {item!r}")
+        options.append((key, value))
     try:
         tasks = tuple(spec.name for spec in CATALOGUE.resolve(args.tasks))
         config = EvalConfig(
@@ -56,6 +69,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             split=args.split,
             episodes=args.episodes,
             checkpoint=args.checkpoint,
+            agent_options=tuple(options),
             workers=args.workers,
             batch_size=args.batch_size,
             image_size=args.image_size,
@@ -67,7 +81,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     out = args.out or f"results/{args.agent}-{args.split}.json"
     try:
         results = evaluate(config, out)
-    except (EvaluationError, KeyError) as error:
+    except (EvaluationError, KeyError, ValueError) as error:
         print(f"cortexmt-eval: {error}", file=sys.stderr)
         return 1
     print(results_table(results))

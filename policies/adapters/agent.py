@@ -1,6 +1,12 @@
 """The ``adapters`` agent: the trained policy behind the harness's :class:`Agent` interface.
 
 Each step encodes only the newest frame (:class:`~cortexmt.policies.frame_history.FrameHistory`).
+
+The paper's test-time ablations are an option (``cortexmt-eval --agent-option
+task_embedding=...``): ``learned`` (the task's own row), ``random`` (row (g): a Gaussian
+vector with the spread of the learned table), ``random-learned`` (row (h): one of the
+learned rows picked at random). Random choices are drawn per episode from its reset seed,
+so they are reproducible.
 """
 
 from __future__ import annotations
@@ -19,12 +25,20 @@ from cortexmt.policies.frame_history import FrameHistory
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 DEFAULT_CHECKPOINT = WEIGHTS_DIR / "adapters-cpu.safetensors"
+TASK_EMBEDDINGS = ("learned", "random", "random-learned")
+#: Mixed into an episode's seed for the ablations' draws (independent of the env's own).
+ABLATION_SALT = 7
 
 
 class AdaptersAgent(Agent):
     needs_pixels = True
 
-    def __init__(self, checkpoint: str | None = None) -> None:
+    def __init__(self, checkpoint: str | None = None, task_embedding: str = "learned") -> None:
+        if task_embedding not in TASK_EMBEDDINGS:
+            raise ValueError(
+                f"task_embedding must be one of {TASK_EMBEDDINGS}, got {task_embedding!r}"
+            )
+        self.task_embedding_mode = task_embedding
         path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
         if not path.exists():
             raise FileNotFoundError(
@@ -39,7 +53,11 @@ class AdaptersAgent(Agent):
         self._history = FrameHistory()
 
     def config(self) -> dict[str, Any]:
-        return {"checkpoint": str(self.path), **self.policy.config.to_dict()}
+        return {
+            "checkpoint": str(self.path),
+            "task_embedding": self.task_embedding_mode,
+            **self.policy.config.to_dict(),
+        }
 
     def task_embedding(self, task: TaskInfo) -> torch.Tensor:
         if task.name in self.adapted:
@@ -54,8 +72,19 @@ class AdaptersAgent(Agent):
     def reset(
         self, task: TaskInfo, seeds: Sequence[int], simulators: Sequence[Any] | None = None
     ) -> None:
-        self._embedding = self.task_embedding(task).expand(len(seeds), -1)
+        if self.task_embedding_mode == "learned":
+            self._embedding = self.task_embedding(task).expand(len(seeds), -1)
+        else:
+            self._embedding = torch.stack([self._ablated_embedding(seed) for seed in seeds])
         self._history.reset()
+
+    def _ablated_embedding(self, seed: int) -> torch.Tensor:
+        table = self.policy.task_embedding.weight.detach()
+        rng = np.random.default_rng([seed, ABLATION_SALT])
+        if self.task_embedding_mode == "random-learned":
+            return table[int(rng.integers(len(table)))]
+        noise = rng.standard_normal(table.shape[1]).astype(np.float32)
+        return torch.from_numpy(noise) * table.std() + table.mean()
 
     @torch.no_grad()
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
