@@ -20,7 +20,7 @@ import torch
 
 from cortexmt.agents import Agent, TaskInfo
 from cortexmt.catalogue import FRAME_STACK
-from cortexmt.policies.adapters.checkpoint import load_policy
+from cortexmt.policies.adapters.checkpoint import load_agent_checkpoint
 from cortexmt.policies.frame_history import FrameHistory
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
@@ -39,14 +39,9 @@ class AdaptersAgent(Agent):
                 f"task_embedding must be one of {TASK_EMBEDDINGS}, got {task_embedding!r}"
             )
         self.task_embedding_mode = task_embedding
-        path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
-        if not path.exists():
-            raise FileNotFoundError(
-                f"no adapters checkpoint at {path}; train one with `cortexmt-train` "
-                "or pass --checkpoint"
-            )
-        self.path = path
-        self.policy, self.metadata = load_policy(path, kind="adapters")
+        self.path, self.policy, self.metadata = load_agent_checkpoint(
+            checkpoint, DEFAULT_CHECKPOINT, "adapters"
+        )
         #: Embeddings found by few-shot adaptation, by task name.
         self.adapted: dict[str, torch.Tensor] = {}
         self._embedding: torch.Tensor | None = None

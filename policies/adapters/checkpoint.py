@@ -104,3 +104,15 @@ def load_policy(
             f"unexpected {unexpected[:3]})"
         )
     return policy.eval(), metadata
+
+
+def load_agent_checkpoint(checkpoint: str | None, default: Path, kind: str):
+    """(path, policy, metadata) for an agent: ``checkpoint`` or the shipped ``default``."""
+    path = Path(checkpoint) if checkpoint is not None else default
+    if not path.exists():
+        raise FileNotFoundError(
+            f"no {kind} checkpoint at {path}; train one with `cortexmt-train --agent {kind}` "
+            "or pass --checkpoint"
+        )
+    policy, metadata = load_policy(path, kind=kind)
+    return path, policy, metadata

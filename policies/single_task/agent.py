@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from cortexmt.agents import Agent, TaskInfo
-from cortexmt.policies.adapters.checkpoint import load_policy
+from cortexmt.policies.adapters.checkpoint import load_agent_checkpoint
 from cortexmt.policies.frame_history import FrameHistory
 
 DEFAULT_CHECKPOINT = (
@@ -22,14 +22,9 @@ class SingleTaskAgent(Agent):
     needs_pixels = True
 
     def __init__(self, checkpoint: str | None = None) -> None:
-        path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
-        if not path.exists():
-            raise FileNotFoundError(
-                f"no single-task-cls checkpoint at {path}; train one with "
-                "`cortexmt-train --agent single-task-cls` or pass --checkpoint"
-            )
-        self.path = path
-        self.policy, self.metadata = load_policy(path, kind="single-task-cls")
+        self.path, self.policy, self.metadata = load_agent_checkpoint(
+            checkpoint, DEFAULT_CHECKPOINT, "single-task-cls"
+        )
         self._task: str | None = None
         self._history = FrameHistory()
 
