@@ -76,8 +76,17 @@ class Agent(ABC):
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         """Actions of shape ``(batch, 30)`` in [-1, 1] for observations stacked per batch."""
 
-    def adapt(self, demonstrations: Any) -> None:
-        """Few-shot setting: adapt to an unseen task from its demonstrations."""
+    def adapt(self, task: TaskInfo, demonstrations: Any, method: str) -> dict[str, np.ndarray]:
+        """Few-shot setting: adapt to the unseen ``task`` from its demonstrations.
+
+        ``demonstrations`` is a :class:`~cortexmt.datasets.DemoWindows` of that task alone.
+        Returns the adaptation as named arrays; the harness saves them with the results and
+        hands them to :meth:`set_adaptation` in every process that plays the task.
+        """
+        raise NotImplementedError(f"{type(self).__name__} cannot adapt to new tasks")
+
+    def set_adaptation(self, task: TaskInfo, state: dict[str, np.ndarray]) -> None:
+        """Restores what :meth:`adapt` returned for ``task``."""
         raise NotImplementedError(f"{type(self).__name__} cannot adapt to new tasks")
 
     def config(self) -> dict[str, Any]:

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from cortexmt import fewshot
 from cortexmt.agents import Agent, TaskInfo, load_agent
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, DEFAULT_IMAGE_SIZE
@@ -50,6 +51,10 @@ class EvalConfig:
     batch_size: int = 10
     image_size: int = DEFAULT_IMAGE_SIZE
     video_dir: str | None = None
+    #: Few-shot setting: demonstrations per unseen task the agent adapts from (0: off).
+    fewshot_demos: int = 0
+    #: The agent's adaptation method in the few-shot setting (e.g. ``te-search``).
+    adapt: str = "te-search"
     command: str = ""
 
     def __post_init__(self) -> None:
@@ -59,6 +64,8 @@ class EvalConfig:
             raise ValueError(
                 f"episodes must be in 1..100 (seeds stay in the split), got {self.episodes}"
             )
+        if self.fewshot_demos < 0:
+            raise ValueError(f"fewshot_demos must be >= 0, got {self.fewshot_demos}")
         if self.workers < 1 or self.batch_size < 1:
             raise ValueError("workers and batch_size must be >= 1")
         for task in self.tasks:
@@ -81,8 +88,11 @@ class EvalConfig:
         shared = {
             k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items() if k in keys
         }
-        if self.agent_options:  # absent when unused, so older journals still resume
+        # Absent when unused, so journals of runs without them still resume.
+        if self.agent_options:
             shared["agent_options"] = dict(self.agent_options)
+        if self.fewshot_demos:
+            shared["fewshot"] = {"demos": self.fewshot_demos, "adapt": self.adapt}
         return {**shared, "commit": git_commit()}
 
 
@@ -118,6 +128,7 @@ def run_batch(
     image_size: int,
     video_path: str | None = None,
     agent_options: tuple[tuple[str, str], ...] = (),
+    adaptation: str | None = None,
 ) -> list[dict[str, Any]]:
     """Plays one lockstep batch of episodes; returns one record per episode.
 
@@ -126,6 +137,7 @@ def run_batch(
     import gymnasium as gym
 
     agent = _agent(agent_name, checkpoint, agent_options)
+    fewshot.apply(agent, task, adaptation)
     info = TaskInfo.of(task)
     spec = info.spec
     record_video = video_path is not None
@@ -224,7 +236,9 @@ class Journal:
             os.fsync(handle.fileno())
 
 
-def _run_batches(config: EvalConfig, pending) -> Iterator[tuple[str, tuple[int, ...], list[dict]]]:
+def _run_batches(
+    config: EvalConfig, pending, adaptations: dict[str, str]
+) -> Iterator[tuple[str, tuple[int, ...], list[dict]]]:
     first = FIRST_SEED[config.split]
 
     def video(task: str, seeds: tuple[int, ...]) -> str | None:
@@ -241,6 +255,7 @@ def _run_batches(config: EvalConfig, pending) -> Iterator[tuple[str, tuple[int, 
             config.image_size,
             video(task, seeds),
             config.agent_options,
+            adaptations.get(task),
         )
         for task, seeds in pending
     ]
@@ -266,6 +281,14 @@ def evaluate(config: EvalConfig, out: str | Path, progress: bool = True) -> dict
     agent = load_agent(config.agent, config.checkpoint, **dict(config.agent_options))
     _AGENTS.clear()
     _AGENTS[(config.agent, config.checkpoint, config.agent_options)] = agent
+    adaptation = None
+    if config.fewshot_demos:
+        records = fewshot.prepare(agent, config.tasks, config.fewshot_demos, config.adapt, out)
+        adaptation = {"method": config.adapt, "demos": config.fewshot_demos, "tasks": records}
+    adaptations = {
+        task: str(fewshot.adaptation_dir(out) / f"{task}.safetensors")
+        for task in (adaptation or {}).get("tasks", {})
+    }
     batches = config.batches()
     pending = [b for b in batches if b not in journal.done]
     started = time.time()
@@ -277,12 +300,14 @@ def evaluate(config: EvalConfig, out: str | Path, progress: bool = True) -> dict
         desc=config.agent,
         disable=not progress,
     ) as bar:
-        for task, seeds, episodes in _run_batches(config, pending):
+        for task, seeds, episodes in _run_batches(config, pending, adaptations):
             journal.add(task, seeds, episodes)
             bar.update(len(seeds))
     results = _results(
         config, agent, [(b, journal.done[b]) for b in batches], time.time() - started
     )
+    if adaptation is not None:
+        results["adaptation"] = adaptation
     write_atomically(
         out, lambda temporary: Path(temporary).write_text(json.dumps(results, indent=1) + "\n")
     )

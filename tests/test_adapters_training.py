@@ -276,3 +276,48 @@ def test_harness_passes_agent_options_and_rejects_unknown_ones(tmp_path):
     )
     assert config.fingerprint()["agent_options"] == {"task_embedding": "random"}
     assert "agent_options" not in EvalConfig(agent="random", tasks=("adroit-pen",)).fingerprint()
+
+
+def test_fewshot_evaluation_adapts_once_and_records_the_embedding(
+    small_encoder, tmp_path, monkeypatch
+):
+    """The harness adapts to an unseen task from its demos, saves it, and resumes with it."""
+    import cortexmt.datasets as datasets
+    from cortexmt import fewshot
+    from cortexmt.evaluation import EvalConfig, evaluate
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+    from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+
+    task = "metaworld-door-open"
+    demos = [fake_episode(j, 12) for j in range(3)]
+    monkeypatch.setattr(datasets, "load_episodes", lambda name, size=96, home=None: demos)
+    policy = AdaptersPolicy(AdaptersConfig(encoder="small-test", embedding_dim=8), small_encoder)
+    path = save_policy(tmp_path / "p.safetensors", policy.eval())
+    adapted = []
+    from cortexmt.policies.adapters.agent import AdaptersAgent
+
+    original = AdaptersAgent.adapt
+    monkeypatch.setattr(
+        AdaptersAgent, "adapt", lambda self, *a: adapted.append(a[0].name) or original(self, *a)
+    )
+    config = EvalConfig(
+        agent="adapters",
+        tasks=(task,),
+        split="test",
+        episodes=1,
+        checkpoint=str(path),
+        image_size=32,
+        fewshot_demos=2,
+        agent_options=(("search_steps", "3"),),
+    )
+    out = tmp_path / "few.json"
+    first = fewshot.prepare(AdaptersAgent(str(path), search_steps=3), [task], 2, "te-search", out)
+    assert first[task]["demo_seeds"] == [0, 1] and len(first[task]["state"]["embedding"]) == 8
+    results = evaluate(config, out, progress=False)
+    assert adapted == [task]  # prepared once; the run reused the saved adaptation
+    assert results["adaptation"]["tasks"][task]["state"] == first[task]["state"]
+    assert results["adaptation"]["demos"] == 2
+    with pytest.raises(ValueError, match="known task"):
+        fewshot.prepare(
+            AdaptersAgent(str(path)), ["metaworld-hammer"], 2, "te-search", tmp_path / "k.json"
+        )

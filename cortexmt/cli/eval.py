@@ -49,6 +49,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--image-size", type=int, default=DEFAULT_IMAGE_SIZE)
     parser.add_argument("--out", help="results JSON (default: results/<agent>-<split>.json)")
     parser.add_argument("--video", metavar="DIR", help="write each task's first episode as mp4")
+    parser.add_argument(
+        "--fewshot-demos",
+        type=int,
+        default=0,
+        metavar="N",
+        help="few-shot setting: adapt to each unseen task from its first N demos first",
+    )
+    parser.add_argument(
+        "--adapt", default="te-search", help="the agent's adaptation method (default te-search)"
+    )
     args = parser.parse_args(argv)
     if args.list_agents:
         print("\n".join(list_agents()))
@@ -74,6 +84,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             batch_size=args.batch_size,
             image_size=args.image_size,
             video_dir=args.video,
+            fewshot_demos=args.fewshot_demos,
+            adapt=args.adapt,
             command=shlex.join(["cortexmt-eval", *(sys.argv[1:] if argv is None else argv)]),
         )
     except (KeyError, ValueError) as error:

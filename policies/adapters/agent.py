@@ -12,6 +12,7 @@ so they are reproducible.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ import torch
 from cortexmt.agents import Agent, TaskInfo
 from cortexmt.catalogue import FRAME_STACK
 from cortexmt.policies.adapters.checkpoint import load_agent_checkpoint
+from cortexmt.policies.adapters.fewshot import SearchConfig, search_embedding
 from cortexmt.policies.frame_history import FrameHistory
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
@@ -33,12 +35,18 @@ ABLATION_SALT = 7
 class AdaptersAgent(Agent):
     needs_pixels = True
 
-    def __init__(self, checkpoint: str | None = None, task_embedding: str = "learned") -> None:
+    def __init__(
+        self,
+        checkpoint: str | None = None,
+        task_embedding: str = "learned",
+        search_steps: int | str = SearchConfig.steps,
+    ) -> None:
         if task_embedding not in TASK_EMBEDDINGS:
             raise ValueError(
                 f"task_embedding must be one of {TASK_EMBEDDINGS}, got {task_embedding!r}"
             )
         self.task_embedding_mode = task_embedding
+        self.search = SearchConfig(steps=int(search_steps))
         self.path, self.policy, self.metadata = load_agent_checkpoint(
             checkpoint, DEFAULT_CHECKPOINT, "adapters"
         )
@@ -51,6 +59,7 @@ class AdaptersAgent(Agent):
         return {
             "checkpoint": str(self.path),
             "task_embedding": self.task_embedding_mode,
+            "search": asdict(self.search),
             **self.policy.config.to_dict(),
         }
 
@@ -72,6 +81,17 @@ class AdaptersAgent(Agent):
         else:
             self._embedding = torch.stack([self._ablated_embedding(seed) for seed in seeds])
         self._history.reset()
+
+    def adapt(self, task: TaskInfo, demonstrations, method: str) -> dict[str, np.ndarray]:
+        """``te-search``: the task embedding alone is optimised; no weight changes."""
+        if method != "te-search":
+            raise ValueError(f"the adapters agent adapts by te-search, got {method!r}")
+        embedding, _ = search_embedding(self.policy, demonstrations, self.search, progress=True)
+        self.adapted[task.name] = embedding
+        return {"embedding": embedding.numpy()}
+
+    def set_adaptation(self, task: TaskInfo, state: dict[str, np.ndarray]) -> None:
+        self.adapted[task.name] = torch.from_numpy(np.asarray(state["embedding"], np.float32))
 
     def _ablated_embedding(self, seed: int) -> torch.Tensor:
         table = self.policy.task_embedding.weight.detach()

@@ -1,0 +1,94 @@
+"""The few-shot setting in the harness: adapt once per unseen task, then play its episodes.
+
+Before any episode of an unseen task, the agent adapts from the first ``demos``
+demonstrations of the task's dataset (seeds below the validation and test seeds). What it
+returns is written next to the results (``<out>.adapted/<task>.safetensors``, atomically),
+so a resumed run reuses it, worker processes load it, and the results record it: the
+arrays themselves when small (a task embedding), their digest always, and the time taken.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cortexmt.agents import Agent, TaskInfo
+from cortexmt.atomic import write_atomically
+
+#: Adaptations up to this many numbers are written into the results file itself.
+INLINE_LIMIT = 4096
+
+
+def adaptation_dir(out: Path) -> Path:
+    return out.with_name(out.name + ".adapted")
+
+
+def demonstrations(task: str, count: int):
+    """The first ``count`` demos of ``task`` as training windows."""
+    from cortexmt.datasets import DatasetError, DemoWindows, load_episodes
+
+    episodes = load_episodes(task)
+    if len(episodes) < count:
+        raise DatasetError(
+            f"{task}: {len(episodes)} demonstrations, {count} asked for; build more with "
+            f"`cortexmt-collect --tasks {task} --demos {count}`"
+        )
+    chosen = episodes[:count]
+    return DemoWindows.from_episodes({task: chosen}), [int(e["seed"]) for e in chosen]
+
+
+def prepare(agent: Agent, tasks, count: int, method: str, out: Path) -> dict[str, dict[str, Any]]:
+    """Adapts to every task (or reuses a saved adaptation); returns the records by task."""
+    from safetensors.numpy import load_file, save_file
+
+    records = {}
+    for task in tasks:
+        info = TaskInfo.of(task)
+        if info.known_index is not None:
+            raise ValueError(f"{task} is a known task: the few-shot setting is for unseen tasks")
+        path = adaptation_dir(out) / f"{task}.safetensors"
+        if not path.exists():
+            data, seeds = demonstrations(task, count)
+            start = time.perf_counter()
+            state = agent.adapt(info, data, method)
+            seconds = time.perf_counter() - start
+            metadata = {
+                "seconds": f"{seconds:.2f}",
+                "demo_seeds": ",".join(map(str, seeds)),
+                "method": method,
+            }
+            arrays = {k: np.ascontiguousarray(v) for k, v in state.items()}
+            write_atomically(path, lambda tmp, a=arrays, m=metadata: save_file(a, tmp, m))
+        records[task] = record(path, load_file(path))
+        agent.set_adaptation(info, load_file(path))
+    return records
+
+
+def record(path: Path, state: dict[str, np.ndarray]) -> dict[str, Any]:
+    from safetensors import safe_open
+
+    with safe_open(str(path), "np") as handle:
+        metadata = handle.metadata()
+    entry: dict[str, Any] = {
+        "seconds": float(metadata["seconds"]),
+        "demo_seeds": [int(s) for s in metadata["demo_seeds"].split(",")],
+        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+    }
+    if sum(v.size for v in state.values()) <= INLINE_LIMIT:
+        entry["state"] = {
+            k: np.asarray(v, dtype=np.float64).ravel().tolist() for k, v in state.items()
+        }
+    return entry
+
+
+def apply(agent: Agent, task: str, path: str | None) -> None:
+    """In a worker: give the agent the saved adaptation of ``task``, if any."""
+    if path is None:
+        return
+    from safetensors.numpy import load_file
+
+    agent.set_adaptation(TaskInfo.of(task), load_file(path))
