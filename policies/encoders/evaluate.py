@@ -6,10 +6,11 @@ held out (the last few demos of each known task's dataset):
 - **Reconstruction**: masked-patch MSE in pixel units (0-1) of the shipped encoder + decoder,
   against predicting every masked patch with the image's mean colour; one picture per
   benchmark (input / masked input / output).
-- **Probe**: an MLP regresses the expert's action from frozen features (CLS + mean patch
-  token) of one frame; R² on held-out demos, for the pretrained encoder and for the same
-  architecture randomly initialised. The probe trains on the pretraining demos' frames with
-  their actions (actions never entered pretraining).
+- **Probe**: an MLP regresses the expert's action from frozen features of one frame — every
+  final patch token, flattened, which is what the agents' aggregation layer reads; R² on
+  held-out demos, for the pretrained encoder and for the same architecture randomly
+  initialised. The probe trains on the pretraining demos' frames with their actions
+  (actions never entered pretraining).
 """
 
 from __future__ import annotations
@@ -113,8 +114,9 @@ def reconstruction_picture(model, frames_by_task: dict[str, np.ndarray], path: P
             masks[..., None].float().expand(-1, -1, model.patchify(target).shape[-1])
         )
         shown = target * (1 - hidden) + 0.5 * hidden
+        pasted = target * (1 - hidden) + output * hidden  # only masked patches are predicted
         for col, (image, title) in enumerate(
-            ((target, "input"), (shown, "masked 75%"), (output, "output"))
+            ((target, "input"), (shown, "masked 75%"), (pasted, "masked patches predicted"))
         ):
             axes[row, col].imshow(image[0].permute(1, 2, 0).numpy())
             axes[row, col].set_axis_off()
@@ -132,12 +134,12 @@ def features(encoder, frames: np.ndarray, batch: int = 256) -> torch.Tensor:
     chunks = []
     for start in range(0, len(frames), batch):
         out = encoder.encode_frames(torch.from_numpy(frames[start : start + batch]))
-        chunks.append(torch.cat([out.cls, out.patches.mean(dim=1)], dim=1))
+        chunks.append(out.patches.flatten(1))
     return torch.cat(chunks)
 
 
 def probe_r2(
-    train_x, train_y, train_mask, test_x, test_y, test_mask, test_task, seed=0, epochs: int = 40
+    train_x, train_y, train_mask, test_x, test_y, test_mask, test_task, seed=0, epochs: int = 30
 ) -> dict[int, float]:
     """Per task id: R² of an MLP probe over the task's real action dims."""
     torch.manual_seed(seed)
@@ -149,7 +151,7 @@ def probe_r2(
         torch.nn.ReLU(),
         torch.nn.Linear(256, train_y.shape[1]),
     )
-    optimiser = torch.optim.Adam(net.parameters(), lr=1e-3)
+    optimiser = torch.optim.Adam(net.parameters(), lr=1e-3, weight_decay=1e-4)
     x, generator = (train_x - mean) / std, torch.Generator().manual_seed(seed)
     for _ in range(epochs):
         for index in torch.randperm(len(x), generator=generator).split(256):
