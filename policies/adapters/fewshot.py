@@ -33,7 +33,7 @@ def search_embedding(
     and the loss per step. Every weight of ``policy`` is left exactly as it was."""
     from tqdm import tqdm
 
-    from cortexmt.policies.adapters.training import ChunkSampler
+    from cortexmt.policies.adapters.training import ChunkSampler, forward_distinct_frames
 
     policy.eval()  # BatchNorm keeps its training statistics; nothing in it moves
     was_trainable = {name: p.requires_grad for name, p in policy.named_parameters()}
@@ -46,16 +46,8 @@ def search_embedding(
     try:
         for _ in tqdm(range(config.steps), desc="task-embedding search", disable=not progress):
             index = sampler.batch(config.batch_size, generator)
-            windows = data.windows[index]
-            distinct, inverse = np.unique(windows, return_inverse=True)
-            images = policy.encoder.preprocessing(torch.from_numpy(data.frames[distinct]))
-            reps = policy.represent(images, embedding.expand(len(distinct), -1))
-            proprio = torch.from_numpy(data.proprio[index]).float()
-            predicted = policy.act_from_representations(
-                reps,
-                torch.from_numpy(inverse.reshape(windows.shape)),
-                proprio,
-                embedding.expand(len(index), -1),
+            predicted = forward_distinct_frames(
+                policy, data, index, embedding.expand(len(index), -1)
             )
             loss = masked_mse(
                 predicted,

@@ -85,22 +85,27 @@ def embedding_rows(tasks: Sequence[str]) -> np.ndarray:
     return np.array([CATALOGUE.index(task) for task in tasks])
 
 
-def shared_forward(policy: AdaptersPolicy, data, index: np.ndarray, rows: np.ndarray):
-    """Actions for samples ``index``, encoding each distinct frame of the batch once."""
+def forward_distinct_frames(
+    policy: AdaptersPolicy, data, index: np.ndarray, embedding: torch.Tensor
+) -> torch.Tensor:
+    """Actions for samples ``index`` given each sample's embedding ``(B, d_e)``, encoding each
+    distinct frame of the batch once (a frame takes the embedding of a sample it belongs to;
+    all of a frame's samples share its episode, hence its task)."""
     windows = data.windows[index]
     distinct, inverse = np.unique(windows, return_inverse=True)
-    inverse = inverse.reshape(windows.shape)
-    sample_tasks = torch.from_numpy(rows[data.task_ids[index]])
-    frame_tasks = torch.empty(len(distinct), dtype=torch.long)
-    frame_tasks[torch.from_numpy(inverse).reshape(-1)] = sample_tasks.repeat_interleave(
-        windows.shape[1]
-    )
+    inverse = torch.from_numpy(inverse.reshape(windows.shape))
+    owner = torch.empty(len(distinct), dtype=torch.long)
+    owner[inverse.reshape(-1)] = torch.arange(len(index)).repeat_interleave(windows.shape[1])
     images = policy.encoder.preprocessing(torch.from_numpy(data.frames[distinct]))
-    reps = policy.represent(images, policy.task_embedding(frame_tasks))
+    reps = policy.represent(images, embedding[owner])
     proprio = torch.from_numpy(data.proprio[index]).float()
-    return policy.act_from_representations(
-        reps, torch.from_numpy(inverse), proprio, policy.task_embedding(sample_tasks)
-    )
+    return policy.act_from_representations(reps, inverse, proprio, embedding)
+
+
+def shared_forward(policy: AdaptersPolicy, data, index: np.ndarray, rows: np.ndarray):
+    """Training's forward: the samples' learned task embeddings, distinct frames encoded once."""
+    tasks = torch.from_numpy(rows[data.task_ids[index]])
+    return forward_distinct_frames(policy, data, index, policy.task_embedding(tasks))
 
 
 def stacked_forward(policy: AdaptersPolicy, data, index: np.ndarray, rows: np.ndarray):
