@@ -63,8 +63,9 @@ def prepare(agent: Agent, tasks, count: int, method: str, out: Path) -> dict[str
             }
             arrays = {k: np.ascontiguousarray(v) for k, v in state.items()}
             write_atomically(path, lambda tmp, a=arrays, m=metadata: save_file(a, tmp, m))
-        records[task] = record(path, load_file(path))
-        agent.set_adaptation(info, load_file(path))
+        state = load_file(path)
+        records[task] = record(path, state)
+        agent.set_adaptation(info, state)
     return records
 
 
