@@ -1,7 +1,8 @@
 """Adapter-policy training throughput: frame sharing vs encoding three frames per sample.
 
 Same policy (the reference ``c-middle-c-top`` preset on the cpu-scale encoder), same
-batches (runs of ``--chunk`` consecutive samples), one run: the shared path encodes each
+batches (runs of ``--chunk`` consecutive samples), one run, alternating step by step
+so that other load on the machine falls on both alike: the shared path encodes each
 distinct frame of a batch once, the stacked path encodes the three frames of every sample.
 Prints training samples/s for both, their ratio, and the process's peak memory.
 
@@ -49,25 +50,33 @@ def synthetic_demos(tasks, episodes=2, steps=200, size=96):
     }
 
 
-def samples_per_second(policy, data, forward, batches, rows) -> float:
+def training_step(policy, optimiser, data, forward, index, rows) -> float:
+    """One optimiser step; returns its wall time."""
+    start = time.perf_counter()
+    loss = masked_mse(
+        forward(policy, data, index, rows),
+        torch.from_numpy(data.actions[index]),
+        torch.from_numpy(data.action_masks[index]),
+    )
+    optimiser.zero_grad()
+    loss.backward()
+    optimiser.step()
+    return time.perf_counter() - start
+
+
+def interleaved_samples_per_second(policy, data, forwards, batches, rows) -> list[float]:
+    """Samples/s of each forward, alternating them batch by batch so that load from other
+    processes on a shared machine falls on both alike (the ratio is what is reported)."""
     optimiser = torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
     policy.train()
-
-    def step(index):
-        loss = masked_mse(
-            forward(policy, data, index, rows),
-            torch.from_numpy(data.actions[index]),
-            torch.from_numpy(data.action_masks[index]),
-        )
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
-
-    step(batches[0])  # warm-up
-    start = time.perf_counter()
+    for forward in forwards:  # warm-up
+        training_step(policy, optimiser, data, forward, batches[0], rows)
+    seconds = [0.0] * len(forwards)
     for index in batches[1:]:
-        step(index)
-    return sum(len(b) for b in batches[1:]) / (time.perf_counter() - start)
+        for i, forward in enumerate(forwards):
+            seconds[i] += training_step(policy, optimiser, data, forward, index, rows)
+    samples = sum(len(b) for b in batches[1:])
+    return [samples / s for s in seconds]
 
 
 def main() -> None:
@@ -93,8 +102,9 @@ def main() -> None:
         f"consecutive samples; {distinct:.0f} distinct frames per batch vs {3 * args.batch}\n"
     )
     policy = build_policy(config, make_encoder("mae-tiny-cortexmt", pretrained=False))
-    shared = samples_per_second(policy, data, shared_forward, batches, rows)
-    stacked = samples_per_second(policy, data, stacked_forward, batches, rows)
+    shared, stacked = interleaved_samples_per_second(
+        policy, data, (shared_forward, stacked_forward), batches, rows
+    )
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     print("| forward | samples/s |\n|---|---|")
     print(f"| shared frames | {shared:.1f} |\n| 3 frames per sample | {stacked:.1f} |")

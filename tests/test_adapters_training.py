@@ -113,6 +113,36 @@ def test_resume_ends_where_an_uninterrupted_run_ends(data, small_encoder, tmp_pa
         assert torch.equal(value, resumed.policy.state_dict()[key]), key
 
 
+def test_run_keeps_the_best_validated_epoch_and_exports_a_model_card(
+    data, small_encoder, tmp_path, monkeypatch
+):
+    import json
+
+    from cortexmt.policies.adapters import training
+
+    scores = {2: 40.0, 4: 55.0, 6: 50.0}  # validation of epochs 2, 4, 6: epoch 4 is best
+    monkeypatch.setattr(
+        training,
+        "validate",
+        lambda checkpoint, cfg, out: {"tasks": {"t": {"mean": scores[int(out.stem[-3:])]}}},
+    )
+    workdir = tmp_path / "run"
+    workdir.mkdir()
+    (workdir / "command.txt").write_text("cortexmt-train --epochs 6\n")
+    best = training.run(config(epochs=6), data, workdir, progress=False, encoder=small_encoder)
+    assert best.read_bytes() == (workdir / "epoch004.safetensors").read_bytes()
+    assert (workdir / "validation.png").stat().st_size > 0
+    export = tmp_path / "shipped.safetensors"
+    export.write_bytes(best.read_bytes())
+    card = json.loads(training.write_card(workdir, best, export).read_text())
+    assert card["selected_epoch"] == 4 and card["command"] == "cortexmt-train --epochs 6"
+    assert [float(r["val_tasks_avg"] or "nan") for r in card["epochs"]][1::2] == [40, 55, 50]
+    assert all(float(r["peak_rss_gb"]) > 0 for r in card["epochs"])
+    assert card["training_seconds"] == pytest.approx(
+        sum(float(r["seconds"]) for r in card["epochs"]), abs=0.2
+    )
+
+
 def test_checkpoint_round_trip_and_encoder_check(data, small_encoder, tmp_path):
     from cortexmt.policies.adapters.training import build_policy
 
@@ -184,6 +214,45 @@ def test_embedding_search_changes_no_weight_and_fits_the_demos(data, small_encod
         assert torch.equal(value, before[key]), key
     assert embedding.shape == (8,) and embedding.abs().sum() > 0
     assert np.mean(losses[-5:]) < 0.75 * np.mean(losses[:5])
+
+
+def test_finetuning_keeps_its_weights_to_the_adapted_task(data, small_encoder, tmp_path):
+    """``--adapt finetune``: the unseen task gets its own trained copy (the loss falls); the
+    agent's weights, and so its actions on known tasks, are exactly as before."""
+    from cortexmt.policies.adapters.agent import WEIGHTS_PREFIX, AdaptersAgent
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+    from cortexmt.policies.adapters.fewshot import FinetuneConfig, finetune
+    from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+
+    torch.manual_seed(0)
+    policy = AdaptersPolicy(AdaptersConfig(encoder="small-test", embedding_dim=8), small_encoder)
+    data.actions[:] = 0.7
+    path = save_policy(tmp_path / "p.safetensors", policy.eval())
+    _, _, losses = finetune(policy, data, FinetuneConfig(steps=60, lr=1e-3))
+    assert np.mean(losses[-5:]) < 0.5 * np.mean(losses[:5])
+
+    agent = AdaptersAgent(str(path), finetune_steps=40)
+    before = {k: v.clone() for k, v in agent.policy.state_dict().items()}
+    observation = {
+        "pixels": np.random.default_rng(1).integers(0, 256, (1, 3, 32, 32, 3), dtype=np.uint8),
+        "proprio": np.zeros((1, 30), np.float32),
+    }
+    known, unseen = TaskInfo.of("metaworld-hammer"), TaskInfo.of("metaworld-door-open")
+    agent.reset(known, [0])
+    known_actions = agent.act(observation)
+    state = agent.adapt(unseen, data, "finetune")
+    assert any(k.startswith(WEIGHTS_PREFIX + "middle.") for k in state)
+    assert not any(k.startswith(WEIGHTS_PREFIX + "encoder.") for k in state)
+    for key, value in agent.policy.state_dict().items():
+        assert torch.equal(value, before[key]), key
+    agent.reset(unseen, [0])
+    tuned = agent.policy.state_dict()
+    assert any(not torch.equal(tuned[k], before[k]) for k in before if k.startswith("middle."))
+    assert not np.allclose(agent.act(observation), known_actions)
+    agent.reset(known, [0])
+    np.testing.assert_array_equal(agent.act(observation), known_actions)
+    with pytest.raises(ValueError, match="adapts by"):
+        agent.adapt(unseen, data, "prompt-tuning")
 
 
 def test_single_task_policies_train_save_and_act(data, small_encoder, tmp_path):

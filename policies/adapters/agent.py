@@ -22,12 +22,20 @@ import torch
 from cortexmt.agents import Agent, TaskInfo
 from cortexmt.catalogue import FRAME_STACK
 from cortexmt.policies.adapters.checkpoint import load_agent_checkpoint
-from cortexmt.policies.adapters.fewshot import SearchConfig, search_embedding
+from cortexmt.policies.adapters.fewshot import (
+    FinetuneConfig,
+    SearchConfig,
+    finetune,
+    search_embedding,
+)
 from cortexmt.policies.frame_history import FrameHistory
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 DEFAULT_CHECKPOINT = WEIGHTS_DIR / "adapters-cpu.safetensors"
 TASK_EMBEDDINGS = ("learned", "random", "random-learned")
+ADAPT_METHODS = ("te-search", "finetune")
+#: Prefix of the fine-tuned weights in an adaptation's arrays (beside ``embedding``).
+WEIGHTS_PREFIX = "weights."
 #: Mixed into an episode's seed for the ablations' draws (independent of the env's own).
 ABLATION_SALT = 7
 
@@ -40,6 +48,7 @@ class AdaptersAgent(Agent):
         checkpoint: str | None = None,
         task_embedding: str = "learned",
         search_steps: int | str = SearchConfig.steps,
+        finetune_steps: int | str = FinetuneConfig.steps,
     ) -> None:
         if task_embedding not in TASK_EMBEDDINGS:
             raise ValueError(
@@ -47,11 +56,16 @@ class AdaptersAgent(Agent):
             )
         self.task_embedding_mode = task_embedding
         self.search = SearchConfig(steps=int(search_steps))
+        self.finetuning = FinetuneConfig(steps=int(finetune_steps))
         self.path, self.policy, self.metadata = load_agent_checkpoint(
             checkpoint, DEFAULT_CHECKPOINT, "adapters"
         )
         #: Embeddings found by few-shot adaptation, by task name.
         self.adapted: dict[str, torch.Tensor] = {}
+        #: Fine-tuned weights by task name (``finetune``); other tasks use the trained ones.
+        self.finetuned: dict[str, dict[str, torch.Tensor]] = {}
+        self._trained = {k: v.clone() for k, v in self.policy.trainable_state_dict().items()}
+        self._loaded: str | None = None  # whose fine-tuned weights the policy holds
         self._embedding: torch.Tensor | None = None
         self._history = FrameHistory()
 
@@ -60,6 +74,7 @@ class AdaptersAgent(Agent):
             "checkpoint": str(self.path),
             "task_embedding": self.task_embedding_mode,
             "search": asdict(self.search),
+            "finetune": asdict(self.finetuning),
             **self.policy.config.to_dict(),
         }
 
@@ -76,6 +91,7 @@ class AdaptersAgent(Agent):
     def reset(
         self, task: TaskInfo, seeds: Sequence[int], simulators: Sequence[Any] | None = None
     ) -> None:
+        self._load_weights_for(task.name)
         if self.task_embedding_mode == "learned":
             self._embedding = self.task_embedding(task).expand(len(seeds), -1)
         else:
@@ -83,15 +99,43 @@ class AdaptersAgent(Agent):
         self._history.reset()
 
     def adapt(self, task: TaskInfo, demonstrations, method: str) -> dict[str, np.ndarray]:
-        """``te-search``: the task embedding alone is optimised; no weight changes."""
-        if method != "te-search":
-            raise ValueError(f"the adapters agent adapts by te-search, got {method!r}")
-        embedding, _ = search_embedding(self.policy, demonstrations, self.search, progress=True)
-        self.adapted[task.name] = embedding
-        return {"embedding": embedding.numpy()}
+        """``te-search``: the task embedding alone is optimised, no weight changes;
+        ``finetune``: adapters and policy too, into a copy kept for this task alone."""
+        if method not in ADAPT_METHODS:
+            raise ValueError(f"the adapters agent adapts by {ADAPT_METHODS}, got {method!r}")
+        self._load_weights_for(None)
+        if method == "te-search":
+            embedding, _ = search_embedding(self.policy, demonstrations, self.search, progress=True)
+            state = {"embedding": embedding.numpy()}
+        else:
+            embedding, weights, _ = finetune(
+                self.policy, demonstrations, self.finetuning, progress=True
+            )
+            state = {"embedding": embedding.numpy()}
+            state.update({WEIGHTS_PREFIX + k: v.numpy() for k, v in weights.items()})
+        self.set_adaptation(task, state)
+        return state
 
     def set_adaptation(self, task: TaskInfo, state: dict[str, np.ndarray]) -> None:
         self.adapted[task.name] = torch.from_numpy(np.asarray(state["embedding"], np.float32))
+        weights = {
+            k[len(WEIGHTS_PREFIX) :]: torch.from_numpy(np.asarray(v))
+            for k, v in state.items()
+            if k.startswith(WEIGHTS_PREFIX)
+        }
+        if weights:
+            self.finetuned[task.name] = weights
+            if self._loaded == task.name:  # replaced while in use
+                self.policy.load_state_dict(weights, strict=False)
+
+    def _load_weights_for(self, task: str | None) -> None:
+        """Puts the task's fine-tuned weights (or the trained ones) into the policy."""
+        wanted = task if task in self.finetuned else None
+        if wanted == self._loaded:
+            return
+        weights = self.finetuned[wanted] if wanted else self._trained
+        self.policy.load_state_dict(weights, strict=False)
+        self._loaded = wanted
 
     def _ablated_embedding(self, seed: int) -> torch.Tensor:
         table = self.policy.task_embedding.weight.detach()

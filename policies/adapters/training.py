@@ -234,6 +234,7 @@ def run(config: TrainConfig, data, workdir: Path, progress: bool = True, encoder
             "epoch": trainer.epoch,
             "loss": round(loss, 6),
             "seconds": round(time.perf_counter() - start, 1),
+            "peak_rss_gb": peak_rss_gb(),
         }
         if trainer.epoch % config.val_every == 0 or trainer.epoch == config.epochs:
             results = validate(checkpoint, config, workdir / f"val-epoch{trainer.epoch:03d}.json")
@@ -396,8 +397,39 @@ def main(argv: Sequence[str] | None = None) -> int:
         best = run(config, data, workdir)
     if args.export:
         write_atomically(args.export, lambda tmp: Path(tmp).write_bytes(best.read_bytes()))
-        print(f"exported {best} -> {args.export}")
+        card = write_card(workdir, best, args.export)
+        print(f"exported {best} -> {args.export} (model card {card})")
     return 0
+
+
+def write_card(workdir: Path, best: Path, export: Path) -> Path:
+    """``<export>.json``: how the shipped checkpoint was made, from the run's own records
+    (command, configuration, commit, per-epoch loss, time, memory and validation scores)."""
+    import hashlib
+    import os
+
+    from cortexmt.policies.adapters.checkpoint import read_metadata
+
+    metadata = read_metadata(best)
+    rows = read_log(workdir / "log.csv")
+    card = {
+        "checkpoint": export.name,
+        "sha256": hashlib.sha256(export.read_bytes()).hexdigest(),
+        "kind": metadata["kind"],
+        "command": (workdir / "command.txt").read_text().strip(),
+        "config": metadata["config"],
+        "encoder": metadata["encoder"],
+        "selected_epoch": metadata["extra"].get("epoch"),
+        "train": metadata["extra"].get("train"),
+        "commit": metadata["extra"].get("commit"),
+        "training_seconds": round(sum(float(r["seconds"]) for r in rows), 1),
+        "epochs": rows,
+        "selection": "highest validation mean score (val seeds 400+i), latest on ties",
+        "machine": f"{os.cpu_count()} CPU cores",
+    }
+    path = export.with_suffix(".json")
+    write_atomically(path, lambda tmp: Path(tmp).write_text(json.dumps(card, indent=1) + "\n"))
+    return path
 
 
 if __name__ == "__main__":
