@@ -199,23 +199,88 @@ def render_readme(entries: Iterable[Submission]) -> str:
         )
     if not known:
         lines.append("| (no submissions yet) | | | | | | | | | |")
-    lines += [
-        "",
-        "## Unseen tasks (few-shot setting)",
-        "",
-        "| agent | run | split | episodes/task | few-shot mean (15 tasks) |",
-        "|---|---|---|---|---|",
+    lines += ["", "## Unseen tasks (few-shot setting)", ""] + _few_shot_tables(few_shot)
+    lines += ["", "## Per task", "", "![Per-task scores](per_task.png)", ""]
+    return "\n".join(lines)
+
+
+def _adaptation_label(s: Submission) -> str:
+    """How a few-shot run adapted (``te-search, 5 demos``); ``—`` for agents that did not."""
+    adaptation = s.data.get("adaptation")
+    if not adaptation:
+        return "—"
+    return f"{adaptation['method']}, {_plural(adaptation['demos'], 'demo')}"
+
+
+def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
+    lines = [
+        "| agent | run | adaptation | split | episodes/task | few-shot mean (15 tasks) |",
+        "|---|---|---|---|---|---|",
     ]
     for s in few_shot:
         lines.append(
             f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
-            f"{s.data['split']} | {s.data['episodes_per_task']} | "
+            f"{_adaptation_label(s)} | {s.data['split']} | {s.data['episodes_per_task']} | "
             f"**{_cell(s.data['aggregates'].get('few_shot_mean'))}** |"
         )
     if not few_shot:
-        lines.append("| (no submissions yet) | | | | |")
-    lines += ["", "## Per task", "", "![Per-task scores](per_task.png)", ""]
-    return "\n".join(lines)
+        return lines + ["| (no submissions yet) | | | | | |"]
+    header = " | ".join(f"{_agent_label(s)}: {s.run}" for s in few_shot)
+    lines += [
+        "",
+        "Per unseen task:",
+        "",
+        f"| task | {header} |",
+        "|---" * (len(few_shot) + 1) + "|",
+    ]
+    for task in (spec.name for spec in CATALOGUE.select("unknown")):
+        cells = " | ".join(_cell(s.data["tasks"][task]["mean"]) for s in few_shot)
+        lines.append(f"| {task} | {cells} |")
+    if _demo_sweeps(few_shot):
+        lines += [
+            "",
+            f"![Few-shot mean against the number of demos]({DEMOS_CHART})",
+            "",
+            "*Few-shot mean against the number of demonstrations adapted from, one line per "
+            "agent and method (from the runs above).*",
+        ]
+    return lines
+
+
+#: The few-shot mean against the number of demos, drawn from the submissions themselves.
+DEMOS_CHART = "fewshot_demos.png"
+
+
+def _demo_sweeps(entries: Iterable[Submission]) -> dict[str, list[tuple[int, float]]]:
+    """(demos, few-shot mean) points by agent and method, for methods run at >= 2 counts."""
+    sweeps: dict[str, dict[int, float]] = {}
+    for s in entries:
+        adaptation = s.data.get("adaptation")
+        if adaptation and s.data["split"] == "test":
+            key = f"{_agent_label(s)} {adaptation['method']}"
+            sweeps.setdefault(key, {})[adaptation["demos"]] = s.data["aggregates"]["few_shot_mean"]
+    return {k: sorted(v.items()) for k, v in sweeps.items() if len(v) >= 2}
+
+
+def render_demos_chart(entries: Iterable[Submission], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from cortexmt.atomic import write_atomically
+
+    figure, axis = plt.subplots(figsize=(5, 3.5))
+    for label, points in _demo_sweeps(entries).items():
+        demos, means = zip(*points, strict=True)
+        axis.plot(demos, means, "o-", label=label)
+    axis.set_xscale("log")
+    axis.set_xticks([1, 2, 5, 10, 25], ["1", "2", "5", "10", "25"])
+    axis.set(xlabel="demonstrations per unseen task", ylabel="few-shot mean (0-100)", ylim=(0, 100))
+    axis.legend(fontsize=7)
+    figure.tight_layout()
+    write_atomically(path, lambda temporary: figure.savefig(temporary, dpi=110, format="png"))
+    plt.close(figure)
 
 
 def render_chart(entries: Iterable[Submission], path: Path) -> None:
@@ -261,4 +326,6 @@ def render(root: Path, check: bool = False) -> bool:
 
     write_atomically(readme, lambda temporary: Path(temporary).write_text(text))
     render_chart(entries, root / "per_task.png")
+    if _demo_sweeps(entries):
+        render_demos_chart(entries, root / DEMOS_CHART)
     return True

@@ -153,6 +153,31 @@ def test_render_writes_tables_and_detects_a_stale_readme(board):
     assert len(validate_all(board)) == 3
 
 
+def few_shot_results(demos: int, method="te-search") -> dict:
+    data = results(agent="adapters", tags=("unknown",))
+    records = {
+        task: {"seconds": 1.0, "demo_seeds": list(range(demos)), "sha256": "0" * 64}
+        for task in data["tasks"]
+    }
+    data["adaptation"] = {"method": method, "demos": demos, "tasks": records}
+    return data
+
+
+def test_few_shot_runs_get_per_task_scores_and_a_demos_count_chart(board):
+    write(board, few_shot_results(5), agent="adapters", run="te-5")
+    render(board)
+    text = (board / "README.md").read_text()
+    assert "| te-search, 5 demos | test | 3 |" in text
+    row = next(line for line in text.splitlines() if line.startswith("| metaworld-door-open |"))
+    expected = few_shot_results(5)["tasks"]["metaworld-door-open"]["mean"]
+    assert row == f"| metaworld-door-open | {expected:.1f} |"
+    assert not (board / "fewshot_demos.png").exists()  # one count is not a sweep
+    write(board, few_shot_results(1), agent="adapters", run="te-1")
+    render(board)
+    assert (board / "fewshot_demos.png").stat().st_size > 1000
+    assert "(fewshot_demos.png)" in (board / "README.md").read_text()
+
+
 def test_cli_validate_reports_the_broken_file(board, capsys):
     write(board, _broken(lambda d: d.pop("tasks")))
     assert main(["validate", "--root", str(board)]) == 1
