@@ -103,9 +103,13 @@ def test_resume_ends_where_an_uninterrupted_run_ends(data, small_encoder, tmp_pa
     for _ in range(2):
         straight.train_epoch(progress=False)
         straight.save()
-    first = Trainer(config(), data, tmp_path / "b", small_encoder)
+    first = Trainer(config(epochs=1), data, tmp_path / "b", small_encoder)
     first.train_epoch(progress=False)
     first.save()
+    assert not list((tmp_path / "b").glob("*.pt"))  # optimiser state in safetensors, no pickle
+    with pytest.raises(SystemExit, match="other lr"):
+        Trainer(config(lr=1e-2), data, tmp_path / "b", small_encoder).resume()
+    # A finished 1-epoch run extended to 2 epochs ends where a 2-epoch run ends.
     resumed = Trainer(config(), data, tmp_path / "b", small_encoder)
     assert resumed.resume() and resumed.epoch == 1
     resumed.train_epoch(progress=False)

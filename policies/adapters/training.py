@@ -141,7 +141,7 @@ class Trainer:
         return self.config.steps_per_epoch or max(1, len(self.data) // self.config.batch_size)
 
     def state_path(self) -> Path:
-        return self.workdir / "state.pt"
+        return self.workdir / "state.safetensors"
 
     def save(self) -> Path:
         checkpoint = save_policy(
@@ -149,28 +149,28 @@ class Trainer:
             self.policy,
             {"epoch": self.epoch, "train": asdict(self.config), "commit": git_commit()},
         )
-        state = {
-            "optimizer": self.optimizer.state_dict(),
-            "epoch": self.epoch,
-            "config": json.dumps(asdict(self.config), sort_keys=True),
-        }
-        write_atomically(self.state_path(), lambda tmp: torch.save(state, tmp))
+        save_optimiser(self.state_path(), self.optimizer, self.epoch, asdict(self.config))
         return checkpoint
 
     def resume(self) -> bool:
+        """Continues the run in ``workdir``, if any. A run may be extended (more ``epochs``);
+        any other change of configuration is refused, naming the fields."""
         if not self.state_path().exists():
             return False
-        state = torch.load(self.state_path(), weights_only=True)
-        if state["config"] != json.dumps(asdict(self.config), sort_keys=True):
+        epoch, saved = load_optimiser(self.state_path(), self.optimizer)
+        changed = sorted(
+            k
+            for k, v in asdict(self.config).items()
+            if k != "epochs" and _json(v) != _json(saved.get(k))
+        )
+        if changed:
             raise SystemExit(
-                f"{self.workdir} holds another configuration's run; use a new --workdir"
+                f"{self.workdir} holds a run with other {', '.join(changed)}; use a new --workdir"
             )
-        epoch = int(state["epoch"])
         policy, _ = load_policy(
             self.workdir / f"epoch{epoch:03d}.safetensors", encoder=self.policy.encoder
         )
         self.policy.load_state_dict(policy.state_dict())
-        self.optimizer.load_state_dict(state["optimizer"])
         self.epoch = epoch
         return True
 
@@ -200,6 +200,44 @@ class Trainer:
             losses.append(loss.item())
         self.epoch += 1
         return float(np.mean(losses))
+
+
+def _json(value) -> str:
+    return json.dumps(value, sort_keys=True)
+
+
+def save_optimiser(path: Path, optimiser: torch.optim.Optimizer, epoch: int, config: dict):
+    """The optimiser's state as safetensors (no pickle): one tensor per parameter and
+    statistic, the parameter groups, epoch and run configuration in the metadata."""
+    from safetensors.torch import save_file
+
+    state = optimiser.state_dict()
+    tensors = {
+        f"{name}.{index}": value.detach().clone().contiguous()
+        for index, statistics in state["state"].items()
+        for name, value in statistics.items()
+    }
+    metadata = {
+        "param_groups": _json(state["param_groups"]),
+        "epoch": str(epoch),
+        "config": _json(config),
+    }
+    write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata))
+
+
+def load_optimiser(path: Path, optimiser: torch.optim.Optimizer) -> tuple[int, dict]:
+    """Restores :func:`save_optimiser`'s state into ``optimiser``; (epoch, run config)."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as handle:
+        metadata = handle.metadata()
+        statistics: dict[int, dict[str, torch.Tensor]] = {}
+        for key in list(handle.keys()):
+            name, index = key.rsplit(".", 1)
+            statistics.setdefault(int(index), {})[name] = handle.get_tensor(key)
+    groups = json.loads(metadata["param_groups"])
+    optimiser.load_state_dict({"state": statistics, "param_groups": groups})
+    return int(metadata["epoch"]), json.loads(metadata["config"])
 
 
 def validate(checkpoint: Path, config: TrainConfig, out: Path) -> dict:
