@@ -25,11 +25,12 @@ $(BIN)/.installed: pyproject.toml
 
 venv: system-deps $(BIN)/.installed
 
-# The main job on the embedded defaults: a real evaluation (the shipped MetaWorld experts on
-# validation seeds, with progress) and the contact sheet of all 27 tasks.
+# The main job on the embedded defaults: a real evaluation of the shipped reference agent
+# (task-conditioned adapters on the shipped cpu-scale encoder) on the 12 known tasks'
+# validation seeds, with progress and the results table, and the contact sheet of all 27 tasks.
 demo: venv
-	$(BIN)/cortexmt-eval --agent expert --tasks metaworld --split val --episodes 2 \
-		--workers 2 --out build/demo-expert-metaworld.json
+	$(BIN)/cortexmt-eval --agent adapters --tasks known --split val --episodes 2 \
+		--workers 2 --out build/demo-adapters.json
 	$(BIN)/cortexmt-tasks --render build/tasks.png
 
 test: venv
