@@ -12,6 +12,7 @@ import hashlib
 import json
 import os
 import platform
+import sys
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -264,11 +265,31 @@ def _run_batches(
             yield args[2], args[3], run_batch(*args)
         return
     # Fresh processes: GL contexts and simulators must not be forked.
-    with ProcessPoolExecutor(config.workers, mp_context=get_context("spawn")) as pool:
+    threads = max(1, (os.cpu_count() or 1) // config.workers)
+    with ProcessPoolExecutor(
+        config.workers,
+        mp_context=get_context("spawn"),
+        initializer=share_cores,
+        initargs=(threads,),
+    ) as pool:
         futures = {pool.submit(run_batch, *args): args for args in arguments}
         for future in as_completed(futures):
             args = futures[future]
             yield args[2], args[3], future.result()
+
+
+def share_cores(threads: int) -> None:
+    """Worker initialiser: each worker's math libraries get its share of the cores.
+
+    Left at their default (every core), torch's threads in K workers oversubscribe the
+    machine; on 2 cores and 2 workers that made pixel-agent episodes ~10x slower. A value
+    the user set is kept.
+    """
+    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(name, str(threads))
+    torch = sys.modules.get("torch")  # already imported: the variable came too late for it
+    if torch is not None:
+        torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 
 def evaluate(config: EvalConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:

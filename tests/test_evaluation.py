@@ -173,3 +173,23 @@ def test_video_is_written_for_the_first_episode(tmp_path):
 
     assert len(iio.imread(videos[0])) == 501  # the reset frame and one per step
     assert np.asarray(iio.imread(videos[0])[0]).shape[-1] == 3
+
+
+def test_workers_share_the_cores_unless_the_user_chose(monkeypatch):
+    import os
+
+    from cortexmt.evaluation import share_cores
+
+    torch = pytest.importorskip("torch")
+    before = torch.get_num_threads()
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.delenv("MKL_NUM_THREADS", raising=False)
+    try:
+        share_cores(3)
+        assert os.environ["OMP_NUM_THREADS"] == "3" == os.environ["MKL_NUM_THREADS"]
+        assert torch.get_num_threads() == 3
+        monkeypatch.setenv("OMP_NUM_THREADS", "1")
+        share_cores(2)
+        assert os.environ["OMP_NUM_THREADS"] == "1" and torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

@@ -346,8 +346,13 @@ def read_log(path: Path) -> list[dict]:
 
 
 def select_best(workdir: Path) -> Path:
-    """The validated epoch with the highest mean score (the latest on ties) -> best file."""
-    rows = [r for r in read_log(workdir / "log.csv") if r.get("val_tasks_avg")]
+    """The validated epoch with the highest mean score (the latest on ties) -> best file.
+    Epochs whose checkpoint was pruned (a committed run keeps only its latest) are skipped."""
+    rows = [
+        r
+        for r in read_log(workdir / "log.csv")
+        if r.get("val_tasks_avg") and (workdir / f"epoch{int(r['epoch']):03d}.safetensors").exists()
+    ]
     best = max(rows, key=lambda r: (float(r["val_tasks_avg"]), int(r["epoch"])))
     source = workdir / f"epoch{int(best['epoch']):03d}.safetensors"
     target = workdir / "best.safetensors"
