@@ -22,7 +22,7 @@ import torch
 
 from cortexmt.catalogue import CATALOGUE
 from cortexmt.datasets import DemoWindows
-from cortexmt.policies.adapters.modeling_adapters import masked_mse
+from cortexmt.policies.adapters.modeling_adapters import imitation_step
 from cortexmt.policies.adapters.training import (
     ChunkSampler,
     TrainConfig,
@@ -53,14 +53,7 @@ def synthetic_demos(tasks, episodes=2, steps=200, size=96):
 def training_step(policy, optimiser, data, forward, index, rows) -> float:
     """One optimiser step; returns its wall time."""
     start = time.perf_counter()
-    loss = masked_mse(
-        forward(policy, data, index, rows),
-        torch.from_numpy(data.actions[index]),
-        torch.from_numpy(data.action_masks[index]),
-    )
-    optimiser.zero_grad()
-    loss.backward()
-    optimiser.step()
+    imitation_step(optimiser, forward(policy, data, index, rows), data, index)
     return time.perf_counter() - start
 
 

@@ -109,6 +109,8 @@ def test_resume_ends_where_an_uninterrupted_run_ends(data, small_encoder, tmp_pa
     assert not list((tmp_path / "b").glob("*.pt"))  # optimiser state in safetensors, no pickle
     with pytest.raises(SystemExit, match="other lr"):
         Trainer(config(lr=1e-2), data, tmp_path / "b", small_encoder).resume()
+    with pytest.raises(SystemExit, match="other preset"):  # other parameters: refused first
+        Trainer(config(preset="no-adapters"), data, tmp_path / "b", small_encoder).resume()
     # A finished 1-epoch run extended to 2 epochs ends where a 2-epoch run ends.
     resumed = Trainer(config(), data, tmp_path / "b", small_encoder)
     assert resumed.resume() and resumed.epoch == 1

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, masked_mse
+from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, imitation_step
 
 
 @dataclass(frozen=True)
@@ -52,15 +52,7 @@ def _fit(policy, data, parameters, embedding, config, desc: str, progress: bool)
     for _ in tqdm(range(config.steps), desc=desc, disable=not progress):
         index = sampler.batch(config.batch_size, generator)
         predicted = forward_distinct_frames(policy, data, index, embedding.expand(len(index), -1))
-        loss = masked_mse(
-            predicted,
-            torch.from_numpy(data.actions[index]),
-            torch.from_numpy(data.action_masks[index]),
-        )
-        optimiser.zero_grad()
-        loss.backward()
-        optimiser.step()
-        losses.append(loss.item())
+        losses.append(imitation_step(optimiser, predicted, data, index))
     return losses
 
 

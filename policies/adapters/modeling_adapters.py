@@ -137,3 +137,17 @@ def masked_mse(predicted: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
     """MSE over each sample's real action dimensions only (padding never contributes)."""
     mask = mask.to(predicted.dtype)
     return ((predicted - target) ** 2 * mask).sum() / mask.sum().clamp_min(1.0)
+
+
+def imitation_step(optimiser, predicted: torch.Tensor, data, index) -> float:
+    """One behaviour-cloning step: masked MSE of ``predicted`` against the demonstrated
+    actions of samples ``index`` of ``data`` (a DemoWindows); returns the loss."""
+    loss = masked_mse(
+        predicted,
+        torch.from_numpy(data.actions[index]),
+        torch.from_numpy(data.action_masks[index]),
+    )
+    optimiser.zero_grad()
+    loss.backward()
+    optimiser.step()
+    return loss.item()

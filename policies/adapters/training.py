@@ -28,7 +28,7 @@ from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import CATALOGUE
 from cortexmt.policies.adapters.checkpoint import load_policy, save_policy
 from cortexmt.policies.adapters.configuration_adapters import PRESETS, preset
-from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, masked_mse
+from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, imitation_step
 from cortexmt.policies.encoders import make_encoder
 from cortexmt.provenance import cortexmt_home, git_commit
 
@@ -157,7 +157,7 @@ class Trainer:
         any other change of configuration is refused, naming the fields."""
         if not self.state_path().exists():
             return False
-        epoch, saved = load_optimiser(self.state_path(), self.optimizer)
+        epoch, saved = saved_run(self.state_path())
         changed = sorted(
             k
             for k, v in asdict(self.config).items()
@@ -167,6 +167,7 @@ class Trainer:
             raise SystemExit(
                 f"{self.workdir} holds a run with other {', '.join(changed)}; use a new --workdir"
             )
+        load_optimiser(self.state_path(), self.optimizer)
         policy, _ = load_policy(
             self.workdir / f"epoch{epoch:03d}.safetensors", encoder=self.policy.encoder
         )
@@ -189,15 +190,7 @@ class Trainer:
             generator = np.random.default_rng([self.config.seed, self.epoch, step])
             index = self.sampler.batch(self.config.batch_size, generator)
             predicted = shared_forward(self.policy, self.data, index, self.embedding_rows)
-            loss = masked_mse(
-                predicted,
-                torch.from_numpy(self.data.actions[index]),
-                torch.from_numpy(self.data.action_masks[index]),
-            )
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optimizer.step()
-            losses.append(loss.item())
+            losses.append(imitation_step(self.optimizer, predicted, self.data, index))
         self.epoch += 1
         return float(np.mean(losses))
 
@@ -225,19 +218,27 @@ def save_optimiser(path: Path, optimiser: torch.optim.Optimizer, epoch: int, con
     write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata))
 
 
-def load_optimiser(path: Path, optimiser: torch.optim.Optimizer) -> tuple[int, dict]:
-    """Restores :func:`save_optimiser`'s state into ``optimiser``; (epoch, run config)."""
+def saved_run(path: Path) -> tuple[int, dict]:
+    """(epoch, run configuration) of a :func:`save_optimiser` file, tensors unread, so a
+    different run is refused before its state meets this optimiser."""
     from safetensors import safe_open
 
     with safe_open(str(path), "pt") as handle:
         metadata = handle.metadata()
+    return int(metadata["epoch"]), json.loads(metadata["config"])
+
+
+def load_optimiser(path: Path, optimiser: torch.optim.Optimizer) -> None:
+    """Restores :func:`save_optimiser`'s state into ``optimiser``."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as handle:
+        groups = json.loads(handle.metadata()["param_groups"])
         statistics: dict[int, dict[str, torch.Tensor]] = {}
         for key in list(handle.keys()):
             name, index = key.rsplit(".", 1)
             statistics.setdefault(int(index), {})[name] = handle.get_tensor(key)
-    groups = json.loads(metadata["param_groups"])
     optimiser.load_state_dict({"state": statistics, "param_groups": groups})
-    return int(metadata["epoch"]), json.loads(metadata["config"])
 
 
 def validate(checkpoint: Path, config: TrainConfig, out: Path) -> dict:

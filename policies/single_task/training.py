@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from cortexmt.policies.adapters.modeling_adapters import masked_mse
+from cortexmt.policies.adapters.modeling_adapters import imitation_step
 from cortexmt.policies.single_task.modeling_single_task import (
     SingleTaskConfig,
     SingleTaskPolicies,
@@ -49,15 +49,8 @@ def train_single_task(
                     features[data.windows[batch]],
                     torch.from_numpy(data.proprio[batch]).float(),
                 )
-                loss = masked_mse(
-                    predicted,
-                    torch.from_numpy(data.actions[batch]),
-                    torch.from_numpy(data.action_masks[batch]),
-                )
-                optimiser.zero_grad()
-                loss.backward()
-                optimiser.step()
-        losses[task] = loss.item()
+                loss = imitation_step(optimiser, predicted, data, batch)
+        losses[task] = loss
         if progress:
             print(f"{task}: final batch loss {losses[task]:.4f}", flush=True)
     return losses
