@@ -49,16 +49,28 @@ def outputs_with_two_embeddings(model):
     return reps
 
 
+# Random middle adapters: zero-initialised ones are the identity and read nothing yet.
 def test_non_conditioned_adapters_ignore_the_embedding(encoder):
-    model = policy("c-middle-nc-top", encoder, middle="nc")
+    model = policy("c-middle-nc-top", encoder, middle="nc", zero_init_middle=False)
     first, second = outputs_with_two_embeddings(model)
     torch.testing.assert_close(first, second)
 
 
 @pytest.mark.parametrize("name", ["c-middle", "c-top-only", "c-middle-c-top"])
 def test_conditioned_adapters_read_the_embedding(name, encoder):
-    first, second = outputs_with_two_embeddings(policy(name, encoder))
+    first, second = outputs_with_two_embeddings(policy(name, encoder, zero_init_middle=False))
     assert (first - second).abs().max() > 1e-4
+
+
+def test_zero_initialised_middle_adapters_start_as_the_identity(encoder):
+    model = policy("c-middle-c-top", encoder)
+    assert all(adapter.is_identity for adapter in model.middle)
+    images = model.encoder.preprocessing(batch()[0][:, -1])
+    e = model.task_embedding(torch.full((4,), 3))
+    with torch.no_grad():
+        torch.testing.assert_close(model.encode(images, e).patches, model.encoder(images).patches)
+    random = policy("c-middle-c-top", encoder, zero_init_middle=False)
+    assert not any(adapter.is_identity for adapter in random.middle)
 
 
 def test_policy_without_e_sees_the_task_through_the_adapters_only(encoder):

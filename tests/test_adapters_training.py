@@ -77,6 +77,49 @@ def test_sharing_frames_gives_the_same_actions_as_encoding_every_window(data, sm
     torch.testing.assert_close(shared, stacked, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("name", ["no-adapters", "c-middle-c-top"])
+def test_cached_encoder_outputs_give_the_same_actions(data, small_encoder, name):
+    from cortexmt.policies.adapters.training import (
+        build_policy,
+        embedding_rows,
+        encode_frames_once,
+        shared_forward,
+    )
+
+    policy = build_policy(config(preset=name), small_encoder).eval()  # middle: the identity
+    cache = encode_frames_once(small_encoder, data.frames, batch=7, progress=False)
+    index, rows = np.array([0, 1, 2, 3, 20, 21, 22, 23]), embedding_rows(TASKS)
+    with torch.no_grad():
+        encoded = shared_forward(policy, data, index, rows)
+        cached = shared_forward(policy, data, index, rows, cache)
+    torch.testing.assert_close(cached, encoded, rtol=1e-5, atol=1e-5)
+
+
+def test_warmup_holds_the_middle_adapters_then_trains_them(data, small_encoder, tmp_path):
+    from cortexmt.policies.adapters.training import Trainer
+
+    trainer = Trainer(config(epochs=2, warmup_epochs=1), data, tmp_path, small_encoder)
+    before = {k: v.clone() for k, v in trainer.policy.state_dict().items()}
+    assert trainer.uses_cache()
+    trainer.train_epoch(progress=False)
+    after = trainer.policy.state_dict()
+    assert all(a.is_identity for a in trainer.policy.middle)
+    assert not torch.equal(before["policy.1.weight"], after["policy.1.weight"])
+    assert not trainer.uses_cache()
+    trainer.train_epoch(progress=False)
+    assert trainer._cache is None  # freed once the adapters move
+    assert not any(a.is_identity for a in trainer.policy.middle)
+
+
+def test_warmup_refuses_random_middle_adapters(data, small_encoder, tmp_path, monkeypatch):
+    from cortexmt.policies.adapters import training
+    from cortexmt.policies.adapters.configuration_adapters import preset
+
+    monkeypatch.setattr(training, "preset", lambda name: preset(name, zero_init_middle=False))
+    with pytest.raises(ValueError, match="identity"):
+        training.Trainer(config(warmup_epochs=1), data, tmp_path, small_encoder)
+
+
 def test_embedding_rows_are_known_task_indices_not_positions():
     from cortexmt.catalogue import CATALOGUE
     from cortexmt.policies.adapters.training import embedding_rows

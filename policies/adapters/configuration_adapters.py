@@ -31,6 +31,10 @@ class AdaptersConfig:
     embedding_dim: int = 128
     num_tasks: int = 12
     policy_hidden: tuple[int, ...] = (256, 256, 256)
+    #: Middle adapters start as the identity (output layer at zero), so training starts
+    #: from the frozen encoder's own features. A deviation from the official code, which
+    #: initialises them at random; see the README's reference-agent section.
+    zero_init_middle: bool = True
 
     def __post_init__(self) -> None:
         for field in ("middle", "top"):

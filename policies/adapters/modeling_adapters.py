@@ -17,17 +17,25 @@ from torch import nn
 
 from cortexmt.catalogue import ACTION_SIZE, FRAME_STACK, PROPRIO_SIZE
 from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
-from cortexmt.policies.encoders import FrozenViT
+from cortexmt.policies.encoders import EncoderOutput, FrozenViT
 
 
 class MiddleAdapter(nn.Module):
     """Residual bottleneck applied to every token after a block; reads ``e`` when conditioned."""
 
-    def __init__(self, width: int, embedding_dim: int) -> None:
+    def __init__(self, width: int, embedding_dim: int, zero_init: bool = True) -> None:
         super().__init__()
         self.net = nn.Sequential(
             nn.Linear(width + embedding_dim, width // 2), nn.GELU(), nn.Linear(width // 2, width)
         )
+        if zero_init:  # start as the identity: the pre-trained features, unperturbed
+            nn.init.zeros_(self.net[-1].weight)
+            nn.init.zeros_(self.net[-1].bias)
+
+    @property
+    def is_identity(self) -> bool:
+        last = self.net[-1]
+        return not (last.weight.any() or last.bias.any())
 
     def forward(self, tokens: torch.Tensor, embedding: torch.Tensor | None) -> torch.Tensor:
         return tokens + self.net(_with_embedding(tokens, embedding))
@@ -62,7 +70,7 @@ class AdaptersPolicy(nn.Module):
         self.task_embedding = nn.Embedding(config.num_tasks, e_dim)
         self.middle = (
             nn.ModuleList(
-                MiddleAdapter(width, e_dim if config.middle == "c" else 0)
+                MiddleAdapter(width, e_dim if config.middle == "c" else 0, config.zero_init_middle)
                 for _ in range(encoder.config.depth)
             )
             if config.middle != "none"
@@ -88,6 +96,10 @@ class AdaptersPolicy(nn.Module):
 
     def represent(self, images: torch.Tensor, embedding: torch.Tensor) -> torch.Tensor:
         """Preprocessed frames ``(F, 3, S, S)`` and their tasks' embeddings -> ``(F, width)``."""
+        return self.head(self.encode(images, embedding), embedding)
+
+    def encode(self, images: torch.Tensor, embedding: torch.Tensor) -> EncoderOutput:
+        """The frozen ViT's output with the middle adapters inserted after its blocks."""
         middle_e = embedding if self.config.middle == "c" else None
         after_block = None
         if self.middle is not None:
@@ -95,7 +107,12 @@ class AdaptersPolicy(nn.Module):
             def after_block(index: int, tokens: torch.Tensor) -> torch.Tensor:
                 return self.middle[index](tokens, middle_e)
 
-        out = self.encoder(images, after_block=after_block)
+        return self.encoder(images, after_block=after_block)
+
+    def head(self, out: EncoderOutput, embedding: torch.Tensor) -> torch.Tensor:
+        """Aggregation (or CLS) and top adapter: the encoder's output -> ``(F, width)``.
+        Separate from :meth:`encode` so that training can feed cached encoder outputs
+        while the middle adapters are the identity."""
         rep = out.cls if self.aggregation is None else self.aggregation(out.patches)
         if self.top is not None:
             rep = self.top(rep, embedding if self.config.top == "c" else None)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import shlex
 import sys
 import time
@@ -29,7 +30,7 @@ from cortexmt.catalogue import CATALOGUE
 from cortexmt.policies.adapters.checkpoint import load_policy, save_policy
 from cortexmt.policies.adapters.configuration_adapters import PRESETS, preset
 from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, imitation_step
-from cortexmt.policies.encoders import make_encoder
+from cortexmt.policies.encoders import EncoderOutput, make_encoder
 from cortexmt.provenance import cortexmt_home, git_commit
 
 
@@ -49,6 +50,11 @@ class TrainConfig:
     val_episodes: int = 5
     #: Optimiser steps per epoch; ``None``: one pass over the samples.
     steps_per_epoch: int | None = None
+    #: First epochs in which the middle adapters stay the identity (zero-initialised and
+    #: not updated): the encoder's outputs are then fixed, so they are computed once and
+    #: those epochs train aggregation, top adapter, policy and embedding on the cache at a
+    #: fraction of a full step's cost. Presets without middle adapters always use the cache.
+    warmup_epochs: int = 0
 
     def __post_init__(self) -> None:
         if self.batch_size % self.chunk:
@@ -58,6 +64,8 @@ class TrainConfig:
         for name in ("epochs", "batch_size", "chunk", "val_every", "val_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.warmup_epochs < 0:
+            raise ValueError(f"warmup_epochs must be >= 0, got {self.warmup_epochs}")
 
 
 class ChunkSampler:
@@ -86,26 +94,55 @@ def embedding_rows(tasks: Sequence[str]) -> np.ndarray:
 
 
 def forward_distinct_frames(
-    policy: AdaptersPolicy, data, index: np.ndarray, embedding: torch.Tensor
+    policy: AdaptersPolicy,
+    data,
+    index: np.ndarray,
+    embedding: torch.Tensor,
+    cache: EncoderOutput | None = None,
 ) -> torch.Tensor:
     """Actions for samples ``index`` given each sample's embedding ``(B, d_e)``, encoding each
     distinct frame of the batch once (a frame takes the embedding of a sample it belongs to;
-    all of a frame's samples share its episode, hence its task)."""
+    all of a frame's samples share its episode, hence its task). With ``cache`` (the encoder's
+    output for every frame of ``data``, see :func:`encode_frames_once`) nothing is encoded."""
     windows = data.windows[index]
     distinct, inverse = np.unique(windows, return_inverse=True)
     inverse = torch.from_numpy(inverse.reshape(windows.shape))
     owner = torch.empty(len(distinct), dtype=torch.long)
     owner[inverse.reshape(-1)] = torch.arange(len(index)).repeat_interleave(windows.shape[1])
-    images = policy.encoder.preprocessing(torch.from_numpy(data.frames[distinct]))
-    reps = policy.represent(images, embedding[owner])
+    frame_e = embedding[owner]
+    if cache is None:
+        images = policy.encoder.preprocessing(torch.from_numpy(data.frames[distinct]))
+        out = policy.encode(images, frame_e)
+    else:
+        rows = torch.from_numpy(distinct)
+        out = EncoderOutput(cls=cache.cls[rows], patches=cache.patches[rows])
+    reps = policy.head(out, frame_e)
     proprio = torch.from_numpy(data.proprio[index]).float()
     return policy.act_from_representations(reps, inverse, proprio, embedding)
 
 
-def shared_forward(policy: AdaptersPolicy, data, index: np.ndarray, rows: np.ndarray):
+@torch.no_grad()
+def encode_frames_once(encoder, frames: np.ndarray, batch: int = 256, progress: bool = True):
+    """The frozen encoder's output for every frame (fp32, ~28 KB per frame at the cpu scale),
+    valid while no middle adapter changes the tokens."""
+    from tqdm import tqdm
+
+    cls, patches = [], []
+    for start in tqdm(
+        range(0, len(frames), batch), desc="caching encoder outputs", disable=not progress
+    ):
+        out = encoder.encode_frames(torch.from_numpy(frames[start : start + batch]))
+        cls.append(out.cls)
+        patches.append(out.patches)
+    return EncoderOutput(cls=torch.cat(cls), patches=torch.cat(patches))
+
+
+def shared_forward(
+    policy: AdaptersPolicy, data, index: np.ndarray, rows: np.ndarray, cache=None
+) -> torch.Tensor:
     """Training's forward: the samples' learned task embeddings, distinct frames encoded once."""
     tasks = torch.from_numpy(rows[data.task_ids[index]])
-    return forward_distinct_frames(policy, data, index, policy.task_embedding(tasks))
+    return forward_distinct_frames(policy, data, index, policy.task_embedding(tasks), cache)
 
 
 def stacked_forward(policy: AdaptersPolicy, data, index: np.ndarray, rows: np.ndarray):
@@ -135,6 +172,23 @@ class Trainer:
         )
         self.sampler = ChunkSampler(data.windows, config.chunk)
         self.epoch = 0
+        self._cache: EncoderOutput | None = None
+        middle = self.policy.middle
+        if config.warmup_epochs and middle and not all(a.is_identity for a in middle):
+            raise ValueError("warmup_epochs needs middle adapters that start as the identity")
+
+    def uses_cache(self) -> bool:
+        """Whether this epoch's encoder outputs are fixed (no middle adapter, or warm-up)."""
+        return self.policy.middle is None or self.epoch < self.config.warmup_epochs
+
+    def cache(self, progress: bool = True) -> EncoderOutput | None:
+        if not self.uses_cache():
+            self._cache = None  # warm-up over: free the memory
+            return None
+        if self._cache is None:
+            frames = self.data.frames
+            self._cache = encode_frames_once(self.policy.encoder, frames, progress=progress)
+        return self._cache
 
     @property
     def steps_per_epoch(self) -> int:
@@ -178,6 +232,7 @@ class Trainer:
     def train_epoch(self, progress: bool = True) -> float:
         from tqdm import tqdm
 
+        cache = self.cache(progress)
         self.policy.train()
         losses = []
         steps = self.steps_per_epoch
@@ -189,7 +244,7 @@ class Trainer:
         ):
             generator = np.random.default_rng([self.config.seed, self.epoch, step])
             index = self.sampler.batch(self.config.batch_size, generator)
-            predicted = shared_forward(self.policy, self.data, index, self.embedding_rows)
+            predicted = shared_forward(self.policy, self.data, index, self.embedding_rows, cache)
             losses.append(imitation_step(self.optimizer, predicted, self.data, index))
         self.epoch += 1
         return float(np.mean(losses))
@@ -256,6 +311,8 @@ def validate_agent(agent: str, checkpoint: Path, config: TrainConfig, out: Path)
         episodes=config.val_episodes,
         checkpoint=str(checkpoint),
         batch_size=config.val_episodes,
+        # Training waits for validation, so its workers may take every core.
+        workers=min(2, os.cpu_count() or 1),
     )
     return evaluate(eval_config, str(out), progress=False)
 
@@ -398,7 +455,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--preset", default=TrainConfig.preset, choices=list(PRESETS))
     add_tasks_argument(parser)
     defaults = TrainConfig()
-    for name in ("epochs", "batch_size", "chunk", "seed", "val_every", "val_episodes"):
+    for name in (
+        "epochs",
+        "batch_size",
+        "chunk",
+        "seed",
+        "val_every",
+        "val_episodes",
+        "warmup_epochs",
+    ):
         parser.add_argument(
             f"--{name.replace('_', '-')}", type=int, default=getattr(defaults, name)
         )
@@ -422,6 +487,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             val_every=args.val_every,
             val_episodes=args.val_episodes,
             steps_per_epoch=args.steps_per_epoch,
+            warmup_epochs=args.warmup_epochs,
         )
     except ValueError as error:
         parser.error(str(error))
@@ -450,7 +516,6 @@ def write_card(workdir: Path, best: Path, export: Path) -> Path:
     """``<export>.json``: how the shipped checkpoint was made, from the run's own records
     (command, configuration, commit, per-epoch loss, time, memory and validation scores)."""
     import hashlib
-    import os
 
     from cortexmt.policies.adapters.checkpoint import read_metadata
 
