@@ -2,9 +2,10 @@
 
 Same policy (the reference ``c-middle-c-top`` preset on the cpu-scale encoder), same
 batches (runs of ``--chunk`` consecutive samples), one run, alternating step by step
-so that other load on the machine falls on both alike: the shared path encodes each
-distinct frame of a batch once, the stacked path encodes the three frames of every sample.
-Prints training samples/s for both, their ratio, and the process's peak memory.
+so that other load on the machine falls on all alike: the shared path encodes each
+distinct frame of a batch once, the stacked path encodes the three frames of every sample,
+and the cached path (warm-up epochs, presets without middle adapters) reads encoder
+outputs computed once. Prints training samples/s of each, the ratios, and peak memory.
 
     python benchmarks/train.py [--batch 64] [--chunk 16] [--steps 6]
 """
@@ -28,6 +29,7 @@ from cortexmt.policies.adapters.training import (
     TrainConfig,
     build_policy,
     embedding_rows,
+    encode_frames_once,
     shared_forward,
     stacked_forward,
 )
@@ -95,13 +97,20 @@ def main() -> None:
         f"consecutive samples; {distinct:.0f} distinct frames per batch vs {3 * args.batch}\n"
     )
     policy = build_policy(config, make_encoder("mae-tiny-cortexmt", pretrained=False))
-    shared, stacked = interleaved_samples_per_second(
-        policy, data, (shared_forward, stacked_forward), batches, rows
+    cache = encode_frames_once(policy.encoder, data.frames, progress=False)
+
+    def cached_forward(policy, data, index, rows):
+        return shared_forward(policy, data, index, rows, cache)
+
+    shared, stacked, cached = interleaved_samples_per_second(
+        policy, data, (shared_forward, stacked_forward, cached_forward), batches, rows
     )
     peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
     print("| forward | samples/s |\n|---|---|")
     print(f"| shared frames | {shared:.1f} |\n| 3 frames per sample | {stacked:.1f} |")
-    print(f"\nshared / stacked: {shared / stacked:.2f}x; peak memory {peak_gb:.2f} GB")
+    print(f"| cached encoder outputs (warm-up) | {cached:.1f} |")
+    print(f"\nshared / stacked: {shared / stacked:.2f}x; cached / shared: {cached / shared:.1f}x")
+    print(f"peak memory {peak_gb:.2f} GB")
 
 
 if __name__ == "__main__":

@@ -121,20 +121,18 @@ def forward_distinct_frames(
     return policy.act_from_representations(reps, inverse, proprio, embedding)
 
 
-@torch.no_grad()
 def encode_frames_once(encoder, frames: np.ndarray, batch: int = 256, progress: bool = True):
     """The frozen encoder's output for every frame (fp32, ~28 KB per frame at the cpu scale),
     valid while no middle adapter changes the tokens."""
-    from tqdm import tqdm
-
-    cls, patches = [], []
-    for start in tqdm(
-        range(0, len(frames), batch), desc="caching encoder outputs", disable=not progress
-    ):
-        out = encoder.encode_frames(torch.from_numpy(frames[start : start + batch]))
-        cls.append(out.cls)
-        patches.append(out.patches)
-    return EncoderOutput(cls=torch.cat(cls), patches=torch.cat(patches))
+    width, patches = encoder.width, encoder.config.num_patches
+    cache = EncoderOutput(
+        cls=torch.empty(len(frames), width), patches=torch.empty(len(frames), patches, width)
+    )
+    desc = "caching encoder outputs" if progress else None
+    for start, out in encoder.encode_dataset(frames, batch, desc):
+        cache.cls[start : start + len(out.cls)] = out.cls
+        cache.patches[start : start + len(out.cls)] = out.patches
+    return cache
 
 
 def shared_forward(

@@ -129,13 +129,8 @@ def reconstruction_picture(model, frames_by_task: dict[str, np.ndarray], path: P
 # --- probe ----------------------------------------------------------------------------
 
 
-@torch.no_grad()
 def features(encoder, frames: np.ndarray, batch: int = 256) -> torch.Tensor:
-    chunks = []
-    for start in range(0, len(frames), batch):
-        out = encoder.encode_frames(torch.from_numpy(frames[start : start + batch]))
-        chunks.append(out.patches.flatten(1))
-    return torch.cat(chunks)
+    return torch.cat([out.patches.flatten(1) for _, out in encoder.encode_dataset(frames, batch)])
 
 
 def probe_r2(

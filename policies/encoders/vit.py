@@ -10,10 +10,11 @@ paper's checkpoints (timm key names) load without translation.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from functools import partial
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -189,3 +190,15 @@ class FrozenViT(nn.Module):
     def encode_frames(self, frames: torch.Tensor) -> EncoderOutput:
         """uint8 ``(N, H, W, 3)`` frames straight to features (preprocessing included)."""
         return self(self.preprocessing(frames))
+
+    @torch.no_grad()
+    def encode_dataset(
+        self, frames: np.ndarray, batch: int = 256, desc: str | None = None
+    ) -> Iterator[tuple[int, EncoderOutput]]:
+        """``(first row, output)`` for uint8 ``frames`` ``(N, H, W, 3)``, ``batch`` at a time,
+        with a progress bar when ``desc`` is given: whole datasets are encoded once for the
+        caches of training and probes, and each caller keeps only the parts it needs."""
+        from tqdm import tqdm
+
+        for start in tqdm(range(0, len(frames), batch), desc=desc, disable=desc is None):
+            yield start, self.encode_frames(torch.from_numpy(frames[start : start + batch]))

@@ -64,14 +64,7 @@ class SingleTaskPolicies(nn.Module):
         return {k: v for k, v in self.state_dict().items() if not k.startswith("encoder.")}
 
 
-@torch.no_grad()
 def encode_all(encoder: FrozenViT, frames: np.ndarray, batch: int = 256, progress=False):
     """CLS features of every frame, computed once (the cache training reads)."""
-    from tqdm import tqdm
-
-    chunks = []
-    for start in tqdm(
-        range(0, len(frames), batch), desc="encoding frames", unit="batch", disable=not progress
-    ):
-        chunks.append(encoder.encode_frames(torch.from_numpy(frames[start : start + batch])).cls)
-    return torch.cat(chunks)
+    desc = "encoding frames" if progress else None
+    return torch.cat([out.cls for _, out in encoder.encode_dataset(frames, batch, desc)])
