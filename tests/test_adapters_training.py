@@ -192,6 +192,31 @@ def test_run_keeps_the_best_validated_epoch_and_exports_a_model_card(
     )
 
 
+def test_a_validation_interrupted_by_a_crash_is_done_on_resume(
+    data, small_encoder, tmp_path, monkeypatch
+):
+    from cortexmt.policies.adapters import training
+
+    calls = []
+
+    def validate(checkpoint, cfg, out):
+        calls.append(out.name)
+        if len(calls) == 1:
+            raise KeyboardInterrupt  # the machine goes away mid-validation
+        return {"tasks": {"t": {"mean": 10.0 * len(calls)}}}
+
+    monkeypatch.setattr(training, "validate", validate)
+    workdir = tmp_path / "run"
+    with pytest.raises(KeyboardInterrupt):
+        training.run(config(epochs=4), data, workdir, progress=False, encoder=small_encoder)
+    assert [r["val_tasks_avg"] for r in training.read_log(workdir / "log.csv")] == ["", ""]
+    training.run(config(epochs=4), data, workdir, progress=False, encoder=small_encoder)
+    rows = training.read_log(workdir / "log.csv")
+    assert calls == ["val-epoch002.json"] * 2 + ["val-epoch004.json"]
+    assert [r["val_tasks_avg"] for r in rows] == ["", "20.0", "", "30.0"]
+    assert float(rows[1]["loss"]) > 0  # the epoch's own record kept
+
+
 def test_checkpoint_round_trip_and_encoder_check(data, small_encoder, tmp_path):
     from cortexmt.policies.adapters.training import build_policy
 

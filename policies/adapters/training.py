@@ -317,9 +317,10 @@ def validate_agent(agent: str, checkpoint: Path, config: TrainConfig, out: Path)
 
 def run(config: TrainConfig, data, workdir: Path, progress: bool = True, encoder=None) -> Path:
     trainer = Trainer(config, data, workdir, encoder)
+    log = workdir / "log.csv"
     if trainer.resume():
         print(f"resumed after epoch {trainer.epoch} from {workdir}")
-    log = workdir / "log.csv"
+        _validate_if_missing(trainer, log)
     while trainer.epoch < config.epochs:
         start = time.perf_counter()
         loss = trainer.train_epoch(progress)
@@ -330,7 +331,8 @@ def run(config: TrainConfig, data, workdir: Path, progress: bool = True, encoder
             "seconds": round(time.perf_counter() - start, 1),
             "peak_rss_gb": peak_rss_gb(),
         }
-        if trainer.epoch % config.val_every == 0 or trainer.epoch == config.epochs:
+        if _validation_due(trainer.epoch, config):
+            _append(log, row)  # the epoch's record survives an interrupted validation
             results = validate(checkpoint, config, workdir / f"val-epoch{trainer.epoch:03d}.json")
             row["val_tasks_avg"] = round(_tasks_mean(results), 3)
         _append(log, row)
@@ -338,6 +340,26 @@ def run(config: TrainConfig, data, workdir: Path, progress: bool = True, encoder
     best = select_best(workdir)
     plot_validation(log, workdir / "validation.png")
     return best
+
+
+def _validation_due(epoch: int, config: TrainConfig) -> bool:
+    return epoch % config.val_every == 0 or epoch == config.epochs
+
+
+def _validate_if_missing(trainer: Trainer, log: Path) -> None:
+    """An interruption during validation leaves the epoch's checkpoint unscored: score it
+    now (the harness resumes its own journal), before training goes on."""
+    epoch, config = trainer.epoch, trainer.config
+    rows = {int(r["epoch"]): r for r in read_log(log)} if log.exists() else {}
+    if not _validation_due(epoch, config) or (rows.get(epoch) or {}).get("val_tasks_avg"):
+        return
+    checkpoint = trainer.workdir / f"epoch{epoch:03d}.safetensors"
+    results = validate(checkpoint, config, trainer.workdir / f"val-epoch{epoch:03d}.json")
+    row = {k: v for k, v in (rows.get(epoch) or {"epoch": epoch}).items() if v != ""}
+    row["epoch"] = epoch
+    row["val_tasks_avg"] = round(_tasks_mean(results), 3)
+    _append(log, row)
+    print(json.dumps(row), flush=True)
 
 
 def peak_rss_gb() -> float:
@@ -384,7 +406,9 @@ def _tasks_mean(results: dict) -> float:
 
 def _append(path: Path, row: dict) -> None:
     rows = read_log(path) if path.exists() else []
-    rows = [r for r in rows if int(r["epoch"]) != row["epoch"]] + [row]
+    rows = sorted(
+        [r for r in rows if int(r["epoch"]) != row["epoch"]] + [row], key=lambda r: int(r["epoch"])
+    )
     keys = ["epoch", "loss", "seconds", "peak_rss_gb", "val_tasks_avg"]
 
     def write(tmp):
