@@ -320,46 +320,47 @@ def run(config: TrainConfig, data, workdir: Path, progress: bool = True, encoder
     log = workdir / "log.csv"
     if trainer.resume():
         print(f"resumed after epoch {trainer.epoch} from {workdir}")
-        _validate_if_missing(trainer, log)
+        logged = _logged_row(log, trainer.epoch)
+        scored = _validate_if_due(trainer, log, logged)
+        if scored is not logged:
+            print(json.dumps(scored), flush=True)
     while trainer.epoch < config.epochs:
         start = time.perf_counter()
         loss = trainer.train_epoch(progress)
-        checkpoint = trainer.save()
+        trainer.save()
         row = {
             "epoch": trainer.epoch,
             "loss": round(loss, 6),
             "seconds": round(time.perf_counter() - start, 1),
             "peak_rss_gb": peak_rss_gb(),
         }
-        if _validation_due(trainer.epoch, config):
-            _append(log, row)  # the epoch's record survives an interrupted validation
-            results = validate(checkpoint, config, workdir / f"val-epoch{trainer.epoch:03d}.json")
-            row["val_tasks_avg"] = round(_tasks_mean(results), 3)
-        _append(log, row)
-        print(json.dumps(row), flush=True)
+        _append(log, row)  # the epoch's record survives an interrupted validation
+        print(json.dumps(_validate_if_due(trainer, log, row)), flush=True)
     best = select_best(workdir)
     plot_validation(log, workdir / "validation.png")
     return best
 
 
-def _validation_due(epoch: int, config: TrainConfig) -> bool:
-    return epoch % config.val_every == 0 or epoch == config.epochs
+def _logged_row(log: Path, epoch: int) -> dict:
+    """``epoch``'s row of the log without its empty cells (``{"epoch": epoch}`` if absent)."""
+    rows = [r for r in read_log(log) if int(r["epoch"]) == epoch] if log.exists() else []
+    return {**{k: v for k, v in (rows or [{}])[0].items() if v != ""}, "epoch": epoch}
 
 
-def _validate_if_missing(trainer: Trainer, log: Path) -> None:
-    """An interruption during validation leaves the epoch's checkpoint unscored: score it
-    now (the harness resumes its own journal), before training goes on."""
+def _validate_if_due(trainer: Trainer, log: Path, row: dict) -> dict:
+    """Scores the trainer's epoch on validation seeds when it is due and ``row`` (its log
+    record) has no score yet; returns the row, with the score when one was added. After an
+    interruption during validation this is what scores the epoch on resume (the harness
+    resumes its own journal)."""
     epoch, config = trainer.epoch, trainer.config
-    rows = {int(r["epoch"]): r for r in read_log(log)} if log.exists() else {}
-    if not _validation_due(epoch, config) or (rows.get(epoch) or {}).get("val_tasks_avg"):
-        return
+    due = epoch % config.val_every == 0 or epoch == config.epochs
+    if not due or row.get("val_tasks_avg"):
+        return row
     checkpoint = trainer.workdir / f"epoch{epoch:03d}.safetensors"
     results = validate(checkpoint, config, trainer.workdir / f"val-epoch{epoch:03d}.json")
-    row = {k: v for k, v in (rows.get(epoch) or {"epoch": epoch}).items() if v != ""}
-    row["epoch"] = epoch
-    row["val_tasks_avg"] = round(_tasks_mean(results), 3)
+    row = {**row, "val_tasks_avg": round(_tasks_mean(results), 3)}
     _append(log, row)
-    print(json.dumps(row), flush=True)
+    return row
 
 
 def peak_rss_gb() -> float:
