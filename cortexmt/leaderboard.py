@@ -160,9 +160,14 @@ def _plural(count, noun: str) -> str:
 
 
 def _agent_label(s: Submission) -> str:
+    """The agent, then what tells its rows apart: the checkpoint's file name (one agent
+    ships several trained configurations) and the options it ran with."""
     mark = " †" if s.data["privileged"] else ""
+    checkpoint = s.data.get("checkpoint")
+    details = [Path(checkpoint["path"]).stem] if checkpoint else []
     options = s.data.get("agent_options") or {}
-    detail = f" ({', '.join(f'{k}={v}' for k, v in sorted(options.items()))})" if options else ""
+    details += [f"{k}={v}" for k, v in sorted(options.items())]
+    detail = f" ({', '.join(details)})" if details else ""
     return f"{s.data['agent']}{detail}{mark}"
 
 

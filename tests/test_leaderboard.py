@@ -153,6 +153,23 @@ def test_render_writes_tables_and_detects_a_stale_readme(board):
     assert len(validate_all(board)) == 3
 
 
+def test_rows_of_one_agent_are_told_apart_by_checkpoint_and_options(board):
+    def trained(name, **options):
+        data = results(agent="adapters")
+        data["checkpoint"] = {"path": f"policies/weights/{name}.safetensors", "sha256": "0" * 64}
+        data["agent_options"] = options
+        return data
+
+    write(board, trained("adapters-cpu"), agent="adapters", run="f")
+    write(board, trained("adapters-no-adapters-cpu"), agent="adapters", run="b")
+    write(board, trained("adapters-cpu", task_embedding="random"), agent="adapters", run="g")
+    render(board)
+    text = (board / "README.md").read_text()
+    assert "| adapters (adapters-cpu) | [f](submissions/adapters/f.json) |" in text
+    assert "| adapters (adapters-no-adapters-cpu) | [b](" in text
+    assert "| adapters (adapters-cpu, task_embedding=random) | [g](" in text
+
+
 def few_shot_results(demos: int, method="te-search") -> dict:
     data = results(agent="adapters", tags=("unknown",))
     records = {
