@@ -283,10 +283,16 @@ def test_embedding_search_changes_no_weight_and_fits_the_demos(data, small_encod
     policy = AdaptersPolicy(AdaptersConfig(encoder="small-test", embedding_dim=8), small_encoder)
     data.actions[:] = 0.7  # a behaviour the embedding alone can express
     before = {k: v.clone() for k, v in policy.state_dict().items()}
-    embedding, losses = search_embedding(policy, data, SearchConfig(steps=150, chunk=4))
+    seen = []
+    embedding, losses = search_embedding(
+        policy, data, SearchConfig(steps=150, chunk=4), after_step=lambda n, e: seen.append((n, e))
+    )
     for key, value in policy.state_dict().items():
         assert torch.equal(value, before[key]), key
     assert embedding.shape == (8,) and embedding.abs().sum() > 0
+    # the hook that tunes the number of steps sees every step's embedding, the last one returned
+    assert [n for n, _ in seen] == list(range(1, 151)) and torch.equal(seen[-1][1], embedding)
+    assert not torch.equal(seen[0][1], embedding)
     assert np.mean(losses[-5:]) < 0.75 * np.mean(losses[:5])
 
 

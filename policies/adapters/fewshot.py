@@ -14,6 +14,7 @@ same demos and batches: one set of weights per task, the agent's own weights unt
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -38,9 +39,11 @@ class FinetuneConfig(SearchConfig):
     lr: float = 3e-4
 
 
-def _fit(policy, data, parameters, embedding, config, desc: str, progress: bool) -> list[float]:
+def _fit(
+    policy, data, parameters, embedding, config, desc: str, progress: bool, after_step=None
+) -> list[float]:
     """AdamW on ``parameters`` to imitate ``data`` (``config``: a Search- or FinetuneConfig);
-    returns the loss per step."""
+    returns the loss per step. ``after_step(n)`` is called after step n (1-based)."""
     from tqdm import tqdm
 
     from cortexmt.policies.adapters.training import ChunkSampler, forward_distinct_frames
@@ -49,10 +52,12 @@ def _fit(policy, data, parameters, embedding, config, desc: str, progress: bool)
     sampler = ChunkSampler(data.windows, config.chunk)
     generator = np.random.default_rng(config.seed)
     losses = []
-    for _ in tqdm(range(config.steps), desc=desc, disable=not progress):
+    for step in tqdm(range(1, config.steps + 1), desc=desc, disable=not progress):
         index = sampler.batch(config.batch_size, generator)
         predicted = forward_distinct_frames(policy, data, index, embedding.expand(len(index), -1))
         losses.append(imitation_step(optimiser, predicted, data, index))
+        if after_step is not None:
+            after_step(step)
     return losses
 
 
@@ -78,17 +83,27 @@ def finetune(
 
 
 def search_embedding(
-    policy: AdaptersPolicy, data, config: SearchConfig = SearchConfig(), progress: bool = False
+    policy: AdaptersPolicy,
+    data,
+    config: SearchConfig = SearchConfig(),
+    progress: bool = False,
+    after_step: Callable[[int, torch.Tensor], None] | None = None,
 ) -> tuple[torch.Tensor, list[float]]:
     """The embedding found for the demonstrations in ``data`` (a DemoWindows of one task),
-    and the loss per step. Every weight of ``policy`` is left exactly as it was."""
+    and the loss per step. Every weight of ``policy`` is left exactly as it was.
+    ``after_step(n, embedding)`` sees the embedding after step n (to score it on other data)."""
     policy.eval()  # BatchNorm keeps its training statistics; nothing in it moves
     was_trainable = {name: p.requires_grad for name, p in policy.named_parameters()}
     policy.requires_grad_(False)
     embedding = torch.zeros(policy.config.embedding_dim, requires_grad=True)
+
+    def watch(step: int) -> None:
+        if after_step is not None:  # a copy: the search goes on updating ``embedding``
+            after_step(step, embedding.detach().clone())
+
     try:
         losses = _fit(
-            policy, data, [embedding], embedding, config, "task-embedding search", progress
+            policy, data, [embedding], embedding, config, "task-embedding search", progress, watch
         )
     finally:
         for name, parameter in policy.named_parameters():
