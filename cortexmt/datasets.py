@@ -152,23 +152,29 @@ def collect(
     command: str = "",
     progress: bool = True,
 ) -> CollectionReport:
-    """Builds (or finishes) the dataset of ``task``; returns what is on disk.
+    """Builds (or finishes, or grows) the dataset of ``task``; returns what is on disk.
 
     A demonstration is an episode the expert solves (score 100 under the task's rule;
     every DMC episode counts): seeds are tried in order from ``DEMO_FIRST_SEED`` and the
     first ``demos`` solved ones are kept, so the same command always keeps the same seeds.
+    Hence a dataset of fewer demos is the start of a larger one: asked for more, collection
+    records the larger one (the expert is deterministic) and replaces the dataset only if its
+    first episodes equal the old ones, so results computed from the old demos still hold.
     """
     spec = get_task(task)
     check_demo_count(demos)
     target = dataset_dir(spec.name, image_size, home)
+    previous: list[dict[str, np.ndarray]] = []
     if target.exists():
-        existing = load_episodes(spec.name, image_size, home)
-        if len(existing) == demos:
-            return _report(spec, target, existing, 0)
-        raise DatasetError(
-            f"{target} holds {len(existing)} demonstrations, not {demos}; "
-            "delete it to rebuild with another demo count"
-        )
+        previous = load_episodes(spec.name, image_size, home)
+        if len(previous) == demos:
+            return _report(spec, target, previous, 0)
+        if len(previous) > demos:
+            raise DatasetError(
+                f"{target} holds {len(previous)} demonstrations, more than {demos}; the "
+                "few-shot harness reads a dataset's first N (--fewshot-demos N), or delete it "
+                "to rebuild with fewer"
+            )
     staging = (home or cortexmt_home()) / "staging" / dataset_id(spec.name, image_size)
     staging.mkdir(parents=True, exist_ok=True)
     kept: list[dict[str, np.ndarray]] = []
@@ -186,9 +192,23 @@ def collect(
         episodes = [_load_npz(_staged_path(staging, s)) for s in seeds]
         kept.extend(e for e in episodes if _is_demonstration(spec, e))
         next_seed = seeds[-1] + 1
+    if not _starts_with(kept, previous):
+        raise DatasetError(
+            f"{target}: the episodes recorded now differ from the {len(previous)} it holds (has "
+            f"the expert or the simulator changed?); delete it to rebuild with {demos}"
+        )
     _write_minari(spec, kept, image_size, target, command)
     shutil.rmtree(staging)
     return _report(spec, target, load_episodes(spec.name, image_size, home), newly_recorded)
+
+
+def _starts_with(episodes: Sequence[dict], first: Sequence[dict]) -> bool:
+    """Whether ``episodes`` begin with ``first`` (loaded ones: compared on the keys they have)."""
+    return all(
+        np.array_equal(np.asarray(new[key]), old[key])
+        for new, old in zip(episodes, first, strict=False)
+        for key in old
+    )
 
 
 def _staged_path(staging: Path, seed: int) -> Path:
@@ -289,6 +309,8 @@ def _write_minari(
             )
         built = scratch / dataset_id(spec.name, image_size)
         compress_frames(built / "data")
+        if target.exists():  # growing: the old dataset is set aside (and removed with scratch)
+            os.replace(target, scratch / "replaced")
         os.replace(built, target)
     finally:
         if previous is None:

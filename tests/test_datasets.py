@@ -116,6 +116,33 @@ def test_unsolved_episodes_are_skipped_for_the_next_seeds(tmp_path, monkeypatch)
     assert report.mean_score == 100.0
 
 
+def test_a_dataset_grows_keeping_its_demos_first(tmp_path, monkeypatch):
+    """5 -> 25 demos for the few-shot sweep: the old demos stay the first ones, so runs on
+    the first N stay reproducible; episodes that no longer match are refused."""
+    import cortexmt.datasets as datasets
+
+    monkeypatch.setattr(datasets, "record_episode", lambda spec, seed, size: fake_episode(seed, 4))
+    collect(TASK, 2, image_size=8, home=tmp_path, progress=False)
+    before = load_episodes(TASK, 8, tmp_path)
+    report = collect(TASK, 4, image_size=8, home=tmp_path, progress=False)
+    after = load_episodes(TASK, 8, tmp_path)
+    assert report.episodes == 4 and [int(e["seed"]) for e in after] == [0, 1, 2, 3]
+    assert content_digest(after[:2]) == content_digest(before)
+    assert sorted(p.name for p in dataset_dir(TASK, 8, tmp_path).parent.iterdir()) == [
+        "expert-8px-v0"
+    ]  # no scratch or set-aside copy left behind
+
+    def changed(spec, seed, size):
+        episode = fake_episode(seed, 4)
+        episode["actions"] = episode["actions"] + 0.5
+        return episode
+
+    monkeypatch.setattr(datasets, "record_episode", changed)
+    with pytest.raises(DatasetError, match="differ from the 4 it holds"):
+        collect(TASK, 5, image_size=8, home=tmp_path, progress=False)
+    assert content_digest(load_episodes(TASK, 8, tmp_path)) == content_digest(after)
+
+
 @pytest.mark.slow
 def test_collection_resumes_and_is_deterministic(tmp_path):
     first, second = tmp_path / "a", tmp_path / "b"
@@ -134,5 +161,5 @@ def test_collection_resumes_and_is_deterministic(tmp_path):
     assert content_digest(load_episodes(TASK, 16, first)) == content_digest(
         load_episodes(TASK, 16, second)
     )
-    with pytest.raises(DatasetError, match="holds 2 demonstrations, not 3"):
-        collect(TASK, 3, image_size=16, home=first, progress=False)
+    with pytest.raises(DatasetError, match="holds 2 demonstrations, more than 1"):
+        collect(TASK, 1, image_size=16, home=first, progress=False)
