@@ -241,13 +241,14 @@ def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
     for task in (spec.name for spec in CATALOGUE.select("unknown")):
         cells = " | ".join(_cell(s.data["tasks"][task]["mean"]) for s in few_shot)
         lines.append(f"| {task} | {cells} |")
-    if _demo_sweeps(few_shot):
+    if _has_sweep(few_shot):
         lines += [
             "",
             f"![Few-shot mean against the number of demos]({DEMOS_CHART})",
             "",
             "*Few-shot mean against the number of demonstrations adapted from, one line per "
-            "agent and method (from the runs above).*",
+            "agent and method (a dot where a method ran at one count only), from the test "
+            "runs above.*",
         ]
     return lines
 
@@ -256,15 +257,20 @@ def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
 DEMOS_CHART = "fewshot_demos.png"
 
 
-def _demo_sweeps(entries: Iterable[Submission]) -> dict[str, list[tuple[int, float]]]:
-    """(demos, few-shot mean) points by agent and method, for methods run at >= 2 counts."""
+def _demo_points(entries: Iterable[Submission]) -> dict[str, list[tuple[int, float]]]:
+    """(demos, few-shot mean) points of the test runs, by agent and method."""
     sweeps: dict[str, dict[int, float]] = {}
     for s in entries:
         adaptation = s.data.get("adaptation")
         if adaptation and s.data["split"] == "test":
             key = f"{_agent_label(s)} {adaptation['method']}"
             sweeps.setdefault(key, {})[adaptation["demos"]] = s.data["aggregates"]["few_shot_mean"]
-    return {k: sorted(v.items()) for k, v in sweeps.items() if len(v) >= 2}
+    return {k: sorted(v.items()) for k, v in sweeps.items()}
+
+
+def _has_sweep(entries: Iterable[Submission]) -> bool:
+    """The chart is drawn once some method was run at two demo counts or more."""
+    return any(len(points) >= 2 for points in _demo_points(entries).values())
 
 
 def render_demos_chart(entries: Iterable[Submission], path: Path) -> None:
@@ -276,7 +282,7 @@ def render_demos_chart(entries: Iterable[Submission], path: Path) -> None:
     from cortexmt.atomic import write_atomically
 
     figure, axis = plt.subplots(figsize=(5, 3.5))
-    for label, points in _demo_sweeps(entries).items():
+    for label, points in _demo_points(entries).items():  # a method at one count: a dot
         demos, means = zip(*points, strict=True)
         axis.plot(demos, means, "o-", label=label)
     axis.set_xscale("log")
@@ -331,6 +337,6 @@ def render(root: Path, check: bool = False) -> bool:
 
     write_atomically(readme, lambda temporary: Path(temporary).write_text(text))
     render_chart(entries, root / "per_task.png")
-    if _demo_sweeps(entries):
+    if _has_sweep(entries):
         render_demos_chart(entries, root / DEMOS_CHART)
     return True

@@ -189,6 +189,9 @@ def test_few_shot_runs_get_per_task_scores_and_a_demos_count_chart(board):
     expected = few_shot_results(5)["tasks"]["metaworld-door-open"]["mean"]
     assert row == f"| metaworld-door-open | {expected:.1f} |"
     assert not (board / "fewshot_demos.png").exists()  # one count is not a sweep
+    write(board, few_shot_results(5, method="finetune"), agent="adapters", run="ft-5")
+    render(board)
+    assert not (board / "fewshot_demos.png").exists()  # nor are two methods at one count
     write(board, few_shot_results(1), agent="adapters", run="te-1")
     render(board)
     assert (board / "fewshot_demos.png").stat().st_size > 1000
