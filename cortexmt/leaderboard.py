@@ -217,19 +217,30 @@ def _adaptation_label(s: Submission) -> str:
     return f"{adaptation['method']}, {_plural(adaptation['demos'], 'demo')}"
 
 
+def _adaptation_seconds(s: Submission) -> str:
+    """Mean and range of the adaptation time per task, as recorded by the harness."""
+    adaptation = s.data.get("adaptation")
+    if not adaptation:
+        return "—"
+    seconds = [record["seconds"] for record in adaptation["tasks"].values()]
+    return f"{np.mean(seconds):.0f} ({min(seconds):.0f}-{max(seconds):.0f})"
+
+
 def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
     lines = [
-        "| agent | run | adaptation | split | episodes/task | few-shot mean (15 tasks) |",
-        "|---|---|---|---|---|---|",
+        "| agent | run | adaptation | adaptation s/task, mean (range) | split | episodes/task | "
+        "few-shot mean (15 tasks) |",
+        "|---|---|---|---|---|---|---|",
     ]
     for s in few_shot:
         lines.append(
             f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
-            f"{_adaptation_label(s)} | {s.data['split']} | {s.data['episodes_per_task']} | "
+            f"{_adaptation_label(s)} | {_adaptation_seconds(s)} | {s.data['split']} | "
+            f"{s.data['episodes_per_task']} | "
             f"**{_cell(s.data['aggregates'].get('few_shot_mean'))}** |"
         )
     if not few_shot:
-        return lines + ["| (no submissions yet) | | | | | |"]
+        return lines + ["| (no submissions yet) | | | | | | |"]
     header = " | ".join(f"{_agent_label(s)}: {s.run}" for s in few_shot)
     lines += [
         "",

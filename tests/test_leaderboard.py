@@ -173,8 +173,8 @@ def test_rows_of_one_agent_are_told_apart_by_checkpoint_and_options(board):
 def few_shot_results(demos: int, method="te-search") -> dict:
     data = results(agent="adapters", tags=("unknown",))
     records = {
-        task: {"seconds": 1.0, "demo_seeds": list(range(demos)), "sha256": "0" * 64}
-        for task in data["tasks"]
+        task: {"seconds": 1.0 + i, "demo_seeds": list(range(demos)), "sha256": "0" * 64}
+        for i, task in enumerate(data["tasks"])
     }
     data["adaptation"] = {"method": method, "demos": demos, "tasks": records}
     return data
@@ -184,7 +184,7 @@ def test_few_shot_runs_get_per_task_scores_and_a_demos_count_chart(board):
     write(board, few_shot_results(5), agent="adapters", run="te-5")
     render(board)
     text = (board / "README.md").read_text()
-    assert "| te-search, 5 demos | test | 3 |" in text
+    assert "| te-search, 5 demos | 8 (1-15) | test | 3 |" in text  # seconds 1..15
     row = next(line for line in text.splitlines() if line.startswith("| metaworld-door-open |"))
     expected = few_shot_results(5)["tasks"]["metaworld-door-open"]["mean"]
     assert row == f"| metaworld-door-open | {expected:.1f} |"
