@@ -174,7 +174,7 @@ def _agent_label(s: Submission) -> str:
 def render_readme(entries: Iterable[Submission]) -> str:
     entries = sorted(entries, key=lambda s: (s.data["privileged"], s.data["agent"], s.run))
     known = [s for s in entries if set(s.data["tasks"]) >= KNOWN]
-    few_shot = [s for s in entries if set(s.data["tasks"]) >= UNKNOWN]
+    few_shot = sorted((s for s in entries if set(s.data["tasks"]) >= UNKNOWN), key=_few_shot_order)
     lines = [
         "# CortexMT leaderboard",
         "",
@@ -207,6 +207,12 @@ def render_readme(entries: Iterable[Submission]) -> str:
     lines += ["", "## Unseen tasks (few-shot setting)", ""] + _few_shot_tables(few_shot)
     lines += ["", "## Per task", "", "![Per-task scores](per_task.png)", ""]
     return "\n".join(lines)
+
+
+def _few_shot_order(s: Submission) -> tuple:
+    """Privileged last, then by agent, method and number of demos (a sweep reads in order)."""
+    adaptation = s.data.get("adaptation") or {"method": "", "demos": 0}
+    return (s.data["privileged"], s.data["agent"], adaptation["method"], adaptation["demos"], s.run)
 
 
 def _adaptation_label(s: Submission) -> str:

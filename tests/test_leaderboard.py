@@ -192,10 +192,13 @@ def test_few_shot_runs_get_per_task_scores_and_a_demos_count_chart(board):
     write(board, few_shot_results(5, method="finetune"), agent="adapters", run="ft-5")
     render(board)
     assert not (board / "fewshot_demos.png").exists()  # nor are two methods at one count
-    write(board, few_shot_results(1), agent="adapters", run="te-1")
+    write(board, few_shot_results(1), agent="adapters", run="zz-te-1")
     render(board)
     assert (board / "fewshot_demos.png").stat().st_size > 1000
-    assert "(fewshot_demos.png)" in (board / "README.md").read_text()
+    text = (board / "README.md").read_text()
+    assert "(fewshot_demos.png)" in text
+    # rows by method, then demos: finetune, te-search 1, te-search 5 (not by run name)
+    assert text.index("[ft-5]") < text.index("[zz-te-1]") < text.index("[te-5]")
 
 
 def test_cli_validate_reports_the_broken_file(board, capsys):
