@@ -75,7 +75,7 @@ def curve(policy, task: str, args) -> tuple[list[float], float]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", default="unknown", help="a tag or comma-separated names")
-    parser.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
+    parser.add_argument("--checkpoint", help="default: the shipped adapters checkpoint")
     parser.add_argument("--demos", type=int, default=5)
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--every", type=int, default=50)

@@ -276,13 +276,13 @@ DEMOS_CHART = "fewshot_demos.png"
 
 def _demo_points(entries: Iterable[Submission]) -> dict[str, list[tuple[int, float]]]:
     """(demos, few-shot mean) points of the test runs, by agent and method."""
-    sweeps: dict[str, dict[int, float]] = {}
+    points: dict[str, dict[int, float]] = {}
     for s in entries:
         adaptation = s.data.get("adaptation")
         if adaptation and s.data["split"] == "test":
             key = f"{_agent_label(s)} {adaptation['method']}"
-            sweeps.setdefault(key, {})[adaptation["demos"]] = s.data["aggregates"]["few_shot_mean"]
-    return {k: sorted(v.items()) for k, v in sweeps.items()}
+            points.setdefault(key, {})[adaptation["demos"]] = s.data["aggregates"]["few_shot_mean"]
+    return {k: sorted(v.items()) for k, v in points.items()}
 
 
 def _has_sweep(entries: Iterable[Submission]) -> bool:

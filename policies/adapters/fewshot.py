@@ -97,8 +97,10 @@ def search_embedding(
     policy.requires_grad_(False)
     embedding = torch.zeros(policy.config.embedding_dim, requires_grad=True)
 
-    def watch(step: int) -> None:
-        if after_step is not None:  # a copy: the search goes on updating ``embedding``
+    watch = None
+    if after_step is not None:  # it gets a copy: the search goes on updating ``embedding``
+
+        def watch(step: int) -> None:
             after_step(step, embedding.detach().clone())
 
     try:
