@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from cortexmt.catalogue import BENCHMARKS, CATALOGUE
-from cortexmt.metrics import aggregates
+from cortexmt.metrics import aggregates, mean_and_standard_error
 
 TOLERANCE = 1e-6
 KNOWN = frozenset(s.name for s in CATALOGUE.select("known"))
@@ -59,8 +59,9 @@ def read_json(path: Path) -> dict[str, Any]:
     return data
 
 
-def validate(path: Path, schema: dict[str, Any]) -> Submission:
-    """Checks one submission; raises :class:`SubmissionError` on the first broken rule."""
+def validate(path: Path, schema: dict[str, Any], in_board: bool = True) -> Submission:
+    """Checks one submission; raises :class:`SubmissionError` on the first broken rule.
+    ``in_board=False`` checks a results file that is not (yet) in a leaderboard folder."""
     import jsonschema
 
     data = read_json(path)
@@ -70,7 +71,7 @@ def validate(path: Path, schema: dict[str, Any]) -> Submission:
     if errors:
         where = "/".join(str(p) for p in errors[0].path) or "(top level)"
         raise SubmissionError(f"{path}: field {where}: {errors[0].message}")
-    if path.parent.name != data["agent"]:
+    if in_board and path.parent.name != data["agent"]:
         raise SubmissionError(
             f"{path}: field agent: {data['agent']!r} must match its folder {path.parent.name!r}"
         )
@@ -155,16 +156,31 @@ def _cell(value: float | None) -> str:
     return "—" if value is None else f"{value:.1f}"
 
 
+def _spread(error: float | None) -> str:
+    return "" if error is None else f" ± {error:.1f}"
+
+
+def _episode_scores(s: Submission, names: Iterable[str]) -> dict[str, list[float]]:
+    return {name: [e["score"] for e in s.data["tasks"][name]["episodes"]] for name in names}
+
+
+def _headline(s: Submission, names: frozenset[str], key: str) -> str:
+    """The run's mean over ``names`` in bold, with its standard error over episodes."""
+    _, error = mean_and_standard_error(_episode_scores(s, sorted(names)))
+    return f"**{_cell(s.data['aggregates'].get(key))}**{_spread(error)}"
+
+
 def _plural(count, noun: str) -> str:
     return f"{count} {noun}" if count == 1 else f"{count} {noun}s"
 
 
 def _agent_label(s: Submission) -> str:
     """The agent, then what tells its rows apart: the checkpoint's file name (one agent
-    ships several trained configurations) and the options it ran with."""
+    ships several trained configurations) with the start of its hash (a file may be
+    retrained, its older runs stay) and the options it ran with."""
     mark = " †" if s.data["privileged"] else ""
     checkpoint = s.data.get("checkpoint")
-    details = [Path(checkpoint["path"]).stem] if checkpoint else []
+    details = [f"{Path(checkpoint['path']).stem}@{checkpoint['sha256'][:8]}"] if checkpoint else []
     options = s.data.get("agent_options") or {}
     details += [f"{k}={v}" for k, v in sorted(options.items())]
     detail = f" ({', '.join(details)})" if details else ""
@@ -185,7 +201,10 @@ def render_readme(entries: Iterable[Submission]) -> str:
         "episodes. Validation episodes use reset seeds 400+i, test episodes 500+i.",
         "**†** marks privileged agents, which read simulator state: their scores are upper",
         "bounds for reference, not entries. Every row links to its results file, which records",
-        "the command, commit, seeds, per-episode scores and hardware.",
+        "the command, commit, seeds, per-episode scores and hardware. **±** is the standard",
+        "error of the mean over episodes (tasks' episodes taken as independent); two runs on",
+        "the same seeds are compared, with the paired error of their difference, by",
+        "`cortexmt-leaderboard compare A.json B.json`.",
         "",
         "## Known tasks (multi-task setting)",
         "",
@@ -199,7 +218,7 @@ def render_readme(entries: Iterable[Submission]) -> str:
         lines.append(
             f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
             f"{s.data['split']} | {s.data['episodes_per_task']} | {cells} | "
-            f"{_cell(a.get('benchmarks_avg'))} | **{_cell(a.get('tasks_avg'))}** | "
+            f"{_cell(a.get('benchmarks_avg'))} | {_headline(s, KNOWN, 'tasks_avg')} | "
             f"{hw.get('cpus', '?')} CPUs, {_plural(hw.get('workers', '?'), 'worker')} |"
         )
     if not known:
@@ -243,7 +262,7 @@ def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
             f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
             f"{_adaptation_label(s)} | {_adaptation_seconds(s)} | {s.data['split']} | "
             f"{s.data['episodes_per_task']} | "
-            f"**{_cell(s.data['aggregates'].get('few_shot_mean'))}** |"
+            f"{_headline(s, UNKNOWN, 'few_shot_mean')} |"
         )
     if not few_shot:
         return lines + ["| (no submissions yet) | | | | | | |"]
@@ -341,6 +360,57 @@ def render_chart(entries: Iterable[Submission], path: Path) -> None:
     figure.tight_layout()
     write_atomically(path, lambda temporary: figure.savefig(temporary, dpi=110, format="png"))
     plt.close(figure)
+
+
+# --- comparison -----------------------------------------------------------------------
+
+
+def _comparison_groups(names: set[str]) -> list[tuple[str, list[str]]]:
+    """The aggregates both runs have every task of: per known benchmark, then overall."""
+    groups = [
+        (_BENCHMARK_TITLES[b], [s.name for s in CATALOGUE.select(b, "known")]) for b in BENCHMARKS
+    ]
+    groups += [
+        ("Tasks avg", [s.name for s in CATALOGUE.select("known")]),
+        ("few-shot mean", [s.name for s in CATALOGUE.select("unknown")]),
+    ]
+    return [(title, group) for title, group in groups if set(group) <= names]
+
+
+def _plus_minus(mean: float, error: float | None) -> str:
+    return _cell(mean) + _spread(error)
+
+
+def compare(a: Submission, b: Submission) -> str:
+    """A markdown table of two runs and their difference A - B with its paired standard
+    error, over the aggregates whose tasks both ran on the same seeds."""
+    shared = set(a.data["tasks"]) & set(b.data["tasks"])
+    for name in sorted(shared):
+        seeds = [[e["seed"] for e in s.data["tasks"][name]["episodes"]] for s in (a, b)]
+        if seeds[0] != seeds[1]:
+            raise SubmissionError(
+                f"{name}: {a.path} ran seeds {seeds[0]}, {b.path} ran {seeds[1]}; "
+                "a paired comparison needs the same seeds"
+            )
+    groups = _comparison_groups(shared)
+    if not groups:
+        raise SubmissionError(f"{a.path} and {b.path} share no complete set of tasks")
+    lines = [
+        f"A: {_agent_label(a)}, {a.path}",
+        f"B: {_agent_label(b)}, {b.path}",
+        "",
+        "| aggregate | A | B | A - B (paired) |",
+        "|---|---|---|---|",
+    ]
+    for title, names in groups:
+        scores_a, scores_b = _episode_scores(a, names), _episode_scores(b, names)
+        difference = {n: np.subtract(scores_a[n], scores_b[n]) for n in names}
+        cells = [
+            _plus_minus(*mean_and_standard_error(scores))
+            for scores in (scores_a, scores_b, difference)
+        ]
+        lines.append(f"| {title} | {' | '.join(cells)} |")
+    return "\n".join(lines)
 
 
 def render(root: Path, check: bool = False) -> bool:

@@ -47,3 +47,24 @@ def aggregates(task_means: Mapping[str, float]) -> dict[str, float]:
 
 def _mean(values) -> float:
     return float(np.mean(list(values)))
+
+
+def mean_and_standard_error(scores: Mapping[str, Sequence[float]]) -> tuple[float, float | None]:
+    """Mean over tasks of each task's episode mean, and its standard error.
+
+    Episodes are taken as independent draws, so the error is ``sqrt(sum(s_t^2 / n_t)) / T``
+    with ``s_t`` the sample standard deviation of task ``t``'s ``n_t`` episodes; ``None``
+    where a task has fewer than two episodes. Passed per-seed differences of two runs on the
+    same seeds, this is the paired error of their difference, which is what a comparison
+    of two agents needs (the seeds' shared difficulty cancels).
+    """
+    if not scores:
+        raise ValueError("no tasks to average")
+    arrays = [np.asarray(v, dtype=float) for v in scores.values()]
+    if any(len(a) == 0 for a in arrays):
+        raise ValueError("every task needs at least one episode")
+    mean = _mean(a.mean() for a in arrays)
+    if any(len(a) < 2 for a in arrays):
+        return mean, None
+    variance = sum(a.var(ddof=1) / len(a) for a in arrays)
+    return mean, float(np.sqrt(variance)) / len(arrays)

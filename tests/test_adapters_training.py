@@ -217,6 +217,30 @@ def test_a_validation_interrupted_by_a_crash_is_done_on_resume(
     assert float(rows[1]["loss"]) > 0  # the epoch's own record kept
 
 
+def test_a_validation_records_the_eval_command_that_reproduces_it(tmp_path, monkeypatch):
+    import shlex
+
+    import cortexmt.cli.eval as eval_cli
+    import cortexmt.evaluation as evaluation
+    from cortexmt.policies.adapters import training
+
+    seen = []
+
+    def evaluate(eval_config, out, progress=True):
+        seen.append((eval_config, str(out)))
+        return {"tasks": {}}
+
+    monkeypatch.setattr(evaluation, "evaluate", evaluate)
+    monkeypatch.setattr(eval_cli, "evaluate", evaluate)
+    monkeypatch.setattr(eval_cli, "results_table", lambda results: "")
+    out = tmp_path / "val epoch002.json"  # a space, which the command must quote
+    training.validate_agent("adapters", tmp_path / "e.safetensors", config(), out)
+    recorded = seen[0][0].command
+    assert recorded.startswith("cortexmt-eval ")
+    assert eval_cli.main(shlex.split(recorded)[1:]) == 0
+    assert seen[1] == seen[0]  # the same configuration, command included, and output
+
+
 def test_checkpoint_round_trip_and_encoder_check(data, small_encoder, tmp_path):
     from cortexmt.policies.adapters.training import build_policy
 

@@ -154,20 +154,62 @@ def test_render_writes_tables_and_detects_a_stale_readme(board):
 
 
 def test_rows_of_one_agent_are_told_apart_by_checkpoint_and_options(board):
-    def trained(name, **options):
+    def trained(name, sha="0" * 64, **options):
         data = results(agent="adapters")
-        data["checkpoint"] = {"path": f"policies/weights/{name}.safetensors", "sha256": "0" * 64}
+        data["checkpoint"] = {"path": f"policies/weights/{name}.safetensors", "sha256": sha}
         data["agent_options"] = options
         return data
 
     write(board, trained("adapters-cpu"), agent="adapters", run="f")
     write(board, trained("adapters-no-adapters-cpu"), agent="adapters", run="b")
     write(board, trained("adapters-cpu", task_embedding="random"), agent="adapters", run="g")
+    write(board, trained("adapters-cpu", sha="ab" * 32), agent="adapters", run="f-retrained")
     render(board)
     text = (board / "README.md").read_text()
-    assert "| adapters (adapters-cpu) | [f](submissions/adapters/f.json) |" in text
-    assert "| adapters (adapters-no-adapters-cpu) | [b](" in text
-    assert "| adapters (adapters-cpu, task_embedding=random) | [g](" in text
+    assert "| adapters (adapters-cpu@00000000) | [f](submissions/adapters/f.json) |" in text
+    assert "| adapters (adapters-no-adapters-cpu@00000000) | [b](" in text
+    assert "| adapters (adapters-cpu@00000000, task_embedding=random) | [g](" in text
+    assert "| adapters (adapters-cpu@abababab) | [f-retrained](" in text
+
+
+def test_headline_scores_carry_their_standard_error(board):
+    from cortexmt.metrics import mean_and_standard_error
+
+    data = results(episodes=4)
+    write(board, data)
+    render(board)
+    scores = {n: [e["score"] for e in t["episodes"]] for n, t in data["tasks"].items()}
+    mean, error = mean_and_standard_error(scores)
+    assert error > 0
+    row = next(line for line in (board / "README.md").read_text().splitlines() if "[run]" in line)
+    assert f"| **{mean:.1f}** ± {error:.1f} |" in row
+
+
+def test_compare_pairs_two_runs_on_their_seeds(board, capsys):
+    a, b = results(episodes=4), results(episodes=4)
+    for task in b["tasks"].values():  # b scores 0 on every episode
+        for episode in task["episodes"]:
+            episode["score"] = 0.0
+        scores = [e["score"] for e in task["episodes"]]
+        task["mean"], task["std"] = float(np.mean(scores)), float(np.std(scores))
+    b["aggregates"] = aggregates({n: t["mean"] for n, t in b["tasks"].items()})
+    path_a, path_b = write(board, a, run="a"), write(board, b, run="b")
+    assert main(["compare", str(path_a), str(path_b), "--root", str(board)]) == 0
+    table = capsys.readouterr().out
+    row = next(line for line in table.splitlines() if line.startswith("| Tasks avg |"))
+    tasks_avg = a["aggregates"]["tasks_avg"]
+    assert row.startswith(f"| Tasks avg | {tasks_avg:.1f} ± ")
+    assert f"| 0.0 ± 0.0 | {tasks_avg:.1f} ± " in row  # b has no spread; a - b is a
+    assert "few-shot mean" not in table  # neither ran the unseen tasks
+    b["split"], b["first_seed"] = "val", 400  # b on validation seeds: nothing to pair
+    for task in b["tasks"].values():
+        for i, episode in enumerate(task["episodes"]):
+            episode["seed"] = 400 + i
+    write(board, b, run="b")
+    assert main(["compare", str(path_a), str(path_b), "--root", str(board)]) == 1
+    assert "needs the same seeds" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["compare", str(path_a), "--root", str(board)])
 
 
 def few_shot_results(demos: int, method="te-search") -> dict:

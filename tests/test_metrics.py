@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 
 from cortexmt.catalogue import CATALOGUE, Metric
@@ -29,3 +30,17 @@ def test_aggregates_follow_the_paper():
 def test_partial_task_sets_get_only_complete_aggregates():
     assert aggregates({"adroit-pen": 10.0, "adroit-relocate": 30.0}) == {"adroit": 20.0}
     assert aggregates({}) == {}
+
+
+def test_standard_error_adds_the_tasks_variances_of_their_means():
+    from cortexmt.metrics import mean_and_standard_error
+
+    mean, error = mean_and_standard_error({"a": [0.0, 100.0], "b": [20.0, 20.0, 20.0, 20.0]})
+    assert mean == 35.0
+    # task a: sample variance 5000 over 2 episodes; task b: no spread; two tasks
+    assert error == pytest.approx(np.sqrt(5000 / 2) / 2)
+    assert mean_and_standard_error({"a": [10.0], "b": [0.0, 1.0]}) == (5.25, None)
+    with pytest.raises(ValueError, match="at least one episode"):
+        mean_and_standard_error({"a": []})
+    with pytest.raises(ValueError, match="no tasks"):
+        mean_and_standard_error({})

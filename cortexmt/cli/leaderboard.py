@@ -1,4 +1,5 @@
-"""``cortexmt-leaderboard validate|render``: check submissions, regenerate the tables."""
+"""``cortexmt-leaderboard validate|render|compare``: check submissions, regenerate the tables,
+compare two runs on the same seeds."""
 
 from __future__ import annotations
 
@@ -7,12 +8,18 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from cortexmt.leaderboard import SubmissionError, render, validate_all
+from cortexmt.leaderboard import SubmissionError, compare, read_json, render, validate, validate_all
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cortexmt-leaderboard", description=__doc__)
-    parser.add_argument("command", choices=["validate", "render"])
+    parser.add_argument("command", choices=["validate", "render", "compare"])
+    parser.add_argument(
+        "runs",
+        nargs="*",
+        type=Path,
+        help="with compare: two results files A and B (any cortexmt-eval output)",
+    )
     parser.add_argument(
         "--root",
         type=Path,
@@ -25,7 +32,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="with render: fail if README.md is not what render would write",
     )
     args = parser.parse_args(argv)
+    if (args.command == "compare") != bool(args.runs):
+        parser.error("compare takes two results files; validate and render take none")
+    if args.command == "compare" and len(args.runs) != 2:
+        parser.error(f"compare takes two results files, got {len(args.runs)}")
     try:
+        if args.command == "compare":
+            schema = read_json(args.root / "schema.json")
+            a, b = (validate(path, schema, in_board=False) for path in args.runs)
+            print(compare(a, b))
+            return 0
         if args.command == "validate":
             entries = validate_all(args.root)
             print(f"{len(entries)} submissions valid")

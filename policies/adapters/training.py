@@ -302,6 +302,15 @@ def validate_agent(agent: str, checkpoint: Path, config: TrainConfig, out: Path)
     """Scores ``checkpoint`` on validation seeds through the harness (journalled, resumable)."""
     from cortexmt.evaluation import EvalConfig, evaluate
 
+    # Training waits for validation, so its workers may take every core.
+    workers = min(2, os.cpu_count() or 1)
+    # The results file records the cortexmt-eval command that reproduces it.
+    command = shlex.join(
+        ["cortexmt-eval", "--agent", agent, "--checkpoint", str(checkpoint)]
+        + ["--tasks", *config.tasks, "--split", "val"]
+        + ["--episodes", str(config.val_episodes), "--batch-size", str(config.val_episodes)]
+        + ["--workers", str(workers), "--out", str(out)]
+    )
     eval_config = EvalConfig(
         agent=agent,
         tasks=config.tasks,
@@ -309,8 +318,8 @@ def validate_agent(agent: str, checkpoint: Path, config: TrainConfig, out: Path)
         episodes=config.val_episodes,
         checkpoint=str(checkpoint),
         batch_size=config.val_episodes,
-        # Training waits for validation, so its workers may take every core.
-        workers=min(2, os.cpu_count() or 1),
+        workers=workers,
+        command=command,
     )
     return evaluate(eval_config, str(out), progress=False)
 
