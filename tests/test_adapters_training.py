@@ -120,6 +120,24 @@ def test_warmup_refuses_random_middle_adapters(data, small_encoder, tmp_path, mo
         training.Trainer(config(warmup_epochs=1), data, tmp_path, small_encoder)
 
 
+def test_a_run_can_start_from_another_runs_checkpoint(data, small_encoder, tmp_path):
+    from cortexmt.policies.adapters.training import Trainer
+
+    first = Trainer(config(warmup_epochs=1), data, tmp_path / "a", small_encoder)
+    first.train_epoch(progress=False)
+    start = first.save()
+    second = Trainer(config(init_from=str(start), lr=1e-5), data, tmp_path / "b", small_encoder)
+    for key, value in first.policy.trainable_state_dict().items():
+        assert torch.equal(value, second.policy.trainable_state_dict()[key])
+    assert second.epoch == 0 and not second.optimizer.state  # its own schedule and optimiser
+    second.train_epoch(progress=False)
+    assert not any(a.is_identity for a in second.policy.middle)
+    with pytest.raises(ValueError, match="other middle, top"):
+        Trainer(
+            config(preset="no-adapters", init_from=str(start)), data, tmp_path / "c", small_encoder
+        )
+
+
 def test_embedding_rows_are_known_task_indices_not_positions():
     from cortexmt.catalogue import CATALOGUE
     from cortexmt.policies.adapters.training import embedding_rows

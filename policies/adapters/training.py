@@ -55,6 +55,9 @@ class TrainConfig:
     #: those epochs train aggregation, top adapter, policy and embedding on the cache at a
     #: fraction of a full step's cost. Presets without middle adapters always use the cache.
     warmup_epochs: int = 0
+    #: A checkpoint of the same configuration to start from (a fresh optimiser), e.g. to
+    #: train the middle adapters of a warmed-up run at another rate without its warm-up.
+    init_from: str | None = None
 
     def __post_init__(self) -> None:
         if self.batch_size % self.chunk:
@@ -165,6 +168,8 @@ class Trainer:
         # tasks' indices among the 12 known tasks, whatever subset is trained on.
         self.embedding_rows = embedding_rows(config.tasks)
         self.policy = build_policy(config, encoder)
+        if config.init_from:
+            self._start_from(Path(config.init_from))
         self.optimizer = torch.optim.Adam(
             [p for p in self.policy.parameters() if p.requires_grad], lr=config.lr
         )
@@ -174,6 +179,17 @@ class Trainer:
         middle = self.policy.middle
         if config.warmup_epochs and middle and not all(a.is_identity for a in middle):
             raise ValueError("warmup_epochs needs middle adapters that start as the identity")
+
+    def _start_from(self, path: Path) -> None:
+        policy, _ = load_policy(path, encoder=self.policy.encoder, kind="adapters")
+        if policy.config != self.policy.config:
+            theirs, ours = policy.config.to_dict(), self.policy.config.to_dict()
+            changed = sorted(k for k in ours if theirs[k] != ours[k])
+            raise ValueError(
+                f"{path} holds a policy with other {', '.join(changed)} than preset "
+                f"{self.config.preset!r}"
+            )
+        self.policy.load_state_dict(policy.state_dict())
 
     def uses_cache(self) -> bool:
         """Whether this epoch's encoder outputs are fixed (no middle adapter, or warm-up)."""
@@ -502,6 +518,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--lr", type=float, default=defaults.lr)
     parser.add_argument("--steps-per-epoch", type=int, default=None)
     parser.add_argument("--workdir", type=Path, default=None)
+    parser.add_argument(
+        "--init-from", default=None, help="start from this checkpoint of the same preset"
+    )
     parser.add_argument("--export", type=Path, default=None, help="copy the best checkpoint here")
     args = parser.parse_args(argv)
     specs = CATALOGUE.resolve(args.tasks)
@@ -520,6 +539,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             val_episodes=args.val_episodes,
             steps_per_epoch=args.steps_per_epoch,
             warmup_epochs=args.warmup_epochs,
+            init_from=args.init_from,
         )
     except ValueError as error:
         parser.error(str(error))
