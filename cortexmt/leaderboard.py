@@ -180,11 +180,19 @@ def _agent_label(s: Submission) -> str:
     retrained, its older runs stay) and the options it ran with."""
     mark = " †" if s.data["privileged"] else ""
     checkpoint = s.data.get("checkpoint")
-    details = [f"{Path(checkpoint['path']).stem}@{checkpoint['sha256'][:8]}"] if checkpoint else []
+    details = (
+        [f"{_checkpoint_name(checkpoint['path'])}@{checkpoint['sha256'][:8]}"] if checkpoint else []
+    )
     options = s.data.get("agent_options") or {}
     details += [f"{k}={v}" for k, v in sorted(options.items())]
     detail = f" ({', '.join(details)})" if details else ""
     return f"{s.data['agent']}{detail}{mark}"
+
+
+def _checkpoint_name(path: str) -> str:
+    """The file's stem; a training run's ``epochNNN`` file also names its run folder."""
+    path = Path(path)
+    return f"{path.parent.name}/{path.stem}" if path.stem.startswith("epoch") else path.stem
 
 
 def render_readme(entries: Iterable[Submission]) -> str:

@@ -164,12 +164,16 @@ def test_rows_of_one_agent_are_told_apart_by_checkpoint_and_options(board):
     write(board, trained("adapters-no-adapters-cpu"), agent="adapters", run="b")
     write(board, trained("adapters-cpu", task_embedding="random"), agent="adapters", run="g")
     write(board, trained("adapters-cpu", sha="ab" * 32), agent="adapters", run="f-retrained")
+    data = trained("unused")
+    data["checkpoint"]["path"] = "runs/adapters-no-adapters-s0/epoch030.safetensors"
+    write(board, data, agent="adapters", run="b-epoch30")
     render(board)
     text = (board / "README.md").read_text()
     assert "| adapters (adapters-cpu@00000000) | [f](submissions/adapters/f.json) |" in text
     assert "| adapters (adapters-no-adapters-cpu@00000000) | [b](" in text
     assert "| adapters (adapters-cpu@00000000, task_embedding=random) | [g](" in text
     assert "| adapters (adapters-cpu@abababab) | [f-retrained](" in text
+    assert "| adapters (adapters-no-adapters-s0/epoch030@00000000) | [b-epoch30](" in text
 
 
 def test_headline_scores_carry_their_standard_error(board):
