@@ -120,7 +120,7 @@ def test_warmup_refuses_random_middle_adapters(data, small_encoder, tmp_path, mo
         training.Trainer(config(warmup_epochs=1), data, tmp_path, small_encoder)
 
 
-def test_a_run_can_start_from_another_runs_checkpoint(data, small_encoder, tmp_path):
+def test_a_run_can_start_from_another_runs_checkpoint(data, small_encoder, tmp_path, capsys):
     from cortexmt.policies.adapters.training import Trainer
 
     first = Trainer(config(warmup_epochs=1), data, tmp_path / "a", small_encoder)
@@ -132,6 +132,11 @@ def test_a_run_can_start_from_another_runs_checkpoint(data, small_encoder, tmp_p
     assert second.epoch == 0 and not second.optimizer.state  # its own schedule and optimiser
     second.train_epoch(progress=False)
     assert not any(a.is_identity for a in second.policy.middle)
+    from cortexmt.policies.adapters.training import main
+
+    with pytest.raises(SystemExit):  # refused before any dataset is read
+        main(["--agent", "adapters", "--init-from", str(tmp_path / "missing.safetensors")])
+    assert "no checkpoint at" in capsys.readouterr().err
     with pytest.raises(ValueError, match="other middle, top"):
         Trainer(
             config(preset="no-adapters", init_from=str(start)), data, tmp_path / "c", small_encoder

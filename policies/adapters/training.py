@@ -523,6 +523,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--export", type=Path, default=None, help="copy the best checkpoint here")
     args = parser.parse_args(argv)
+    if args.init_from and not Path(args.init_from).is_file():
+        parser.error(f"--init-from: no checkpoint at {args.init_from}")
     specs = CATALOGUE.resolve(args.tasks)
     if any(spec.split != "known" for spec in specs):
         parser.error("the multi-task policy trains on known tasks only")
