@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from cortexmt.catalogue import BENCHMARKS, CATALOGUE
-from cortexmt.metrics import aggregates, mean_and_standard_error
+from cortexmt.metrics import aggregates, mean_and_standard_error, task_groups
 
 TOLERANCE = 1e-6
 KNOWN = frozenset(s.name for s in CATALOGUE.select("known"))
@@ -164,9 +164,9 @@ def _episode_scores(s: Submission, names: Iterable[str]) -> dict[str, list[float
     return {name: [e["score"] for e in s.data["tasks"][name]["episodes"]] for name in names}
 
 
-def _headline(s: Submission, names: frozenset[str], key: str) -> str:
-    """The run's mean over ``names`` in bold, with its standard error over episodes."""
-    _, error = mean_and_standard_error(_episode_scores(s, sorted(names)))
+def _headline(s: Submission, key: str) -> str:
+    """The run's aggregate ``key`` in bold, with its standard error over episodes."""
+    _, error = mean_and_standard_error(_episode_scores(s, task_groups()[key]))
     return f"**{_cell(s.data['aggregates'].get(key))}**{_spread(error)}"
 
 
@@ -226,7 +226,7 @@ def render_readme(entries: Iterable[Submission]) -> str:
         lines.append(
             f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
             f"{s.data['split']} | {s.data['episodes_per_task']} | {cells} | "
-            f"{_cell(a.get('benchmarks_avg'))} | {_headline(s, KNOWN, 'tasks_avg')} | "
+            f"{_cell(a.get('benchmarks_avg'))} | {_headline(s, 'tasks_avg')} | "
             f"{hw.get('cpus', '?')} CPUs, {_plural(hw.get('workers', '?'), 'worker')} |"
         )
     if not known:
@@ -270,7 +270,7 @@ def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
             f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
             f"{_adaptation_label(s)} | {_adaptation_seconds(s)} | {s.data['split']} | "
             f"{s.data['episodes_per_task']} | "
-            f"{_headline(s, UNKNOWN, 'few_shot_mean')} |"
+            f"{_headline(s, 'few_shot_mean')} |"
         )
     if not few_shot:
         return lines + ["| (no submissions yet) | | | | | | |"]
@@ -373,16 +373,21 @@ def render_chart(entries: Iterable[Submission], path: Path) -> None:
 # --- comparison -----------------------------------------------------------------------
 
 
+#: The rows of a comparison: the aggregates that average tasks, by their titles.
+_COMPARISON_TITLES = {
+    **_BENCHMARK_TITLES,
+    "tasks_avg": "Tasks avg",
+    "few_shot_mean": "few-shot mean",
+}
+
+
 def _comparison_groups(names: set[str]) -> list[tuple[str, list[str]]]:
     """The aggregates both runs have every task of: per known benchmark, then overall."""
-    groups = [
-        (_BENCHMARK_TITLES[b], [s.name for s in CATALOGUE.select(b, "known")]) for b in BENCHMARKS
+    return [
+        (_COMPARISON_TITLES[key], group)
+        for key, group in task_groups().items()
+        if set(group) <= names
     ]
-    groups += [
-        ("Tasks avg", [s.name for s in CATALOGUE.select("known")]),
-        ("few-shot mean", [s.name for s in CATALOGUE.select("unknown")]),
-    ]
-    return [(title, group) for title, group in groups if set(group) <= names]
 
 
 def _plus_minus(mean: float, error: float | None) -> str:

@@ -24,25 +24,29 @@ def episode_score(metric: Metric, rewards: Sequence[float], successes: Sequence[
     return float(np.sum(rewards)) / metric.return_divisor
 
 
+def task_groups() -> dict[str, list[str]]:
+    """The tasks each task-averaged aggregate averages: every known benchmark, "tasks_avg"
+    (the 12 known tasks) and "few_shot_mean" (the 15 unseen ones)."""
+    groups = {b: [s.name for s in CATALOGUE.select(b, "known")] for b in BENCHMARKS}
+    groups["tasks_avg"] = [s.name for s in CATALOGUE.select("known")]
+    groups["few_shot_mean"] = [s.name for s in CATALOGUE.select("unknown")]
+    return groups
+
+
 def aggregates(task_means: Mapping[str, float]) -> dict[str, float]:
     """Per-benchmark means, "Benchmarks avg", "Tasks avg" and the few-shot mean.
 
     Each aggregate is present only when every task it averages is in ``task_means``.
     """
-    result: dict[str, float] = {}
-    known = [s.name for s in CATALOGUE.select("known")]
-    for benchmark in BENCHMARKS:
-        names = [s.name for s in CATALOGUE.select(benchmark, "known")]
-        if all(n in task_means for n in names):
-            result[benchmark] = _mean(task_means[n] for n in names)
+    result = {
+        key: _mean(task_means[n] for n in names)
+        for key, names in task_groups().items()
+        if all(n in task_means for n in names)
+    }
     if all(b in result for b in BENCHMARKS):
         result["benchmarks_avg"] = _mean(result[b] for b in BENCHMARKS)
-    if all(n in task_means for n in known):
-        result["tasks_avg"] = _mean(task_means[n] for n in known)
-    unknown = [s.name for s in CATALOGUE.select("unknown")]
-    if all(n in task_means for n in unknown):
-        result["few_shot_mean"] = _mean(task_means[n] for n in unknown)
-    return result
+    order = [*BENCHMARKS, "benchmarks_avg", "tasks_avg", "few_shot_mean"]  # as results files read
+    return {key: result[key] for key in order if key in result}
 
 
 def _mean(values) -> float:
