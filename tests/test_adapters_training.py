@@ -120,27 +120,50 @@ def test_warmup_refuses_random_middle_adapters(data, small_encoder, tmp_path, mo
         training.Trainer(config(warmup_epochs=1), data, tmp_path, small_encoder)
 
 
-def test_a_run_can_start_from_another_runs_checkpoint(data, small_encoder, tmp_path, capsys):
+def test_a_run_can_start_from_another_runs_checkpoint(
+    data, small_encoder, tmp_path, capsys, monkeypatch
+):
     from cortexmt.policies.adapters.training import Trainer
 
     first = Trainer(config(warmup_epochs=1), data, tmp_path / "a", small_encoder)
     first.train_epoch(progress=False)
     start = first.save()
-    second = Trainer(config(init_from=str(start), lr=1e-5), data, tmp_path / "b", small_encoder)
+    second_config = config(init_from=str(start), lr=1e-5)
+    second = Trainer(second_config, data, tmp_path / "b", small_encoder)
+    assert not second.resume_or_start()
     for key, value in first.policy.trainable_state_dict().items():
         assert torch.equal(value, second.policy.trainable_state_dict()[key])
     assert second.epoch == 0 and not second.optimizer.state  # its own schedule and optimiser
     second.train_epoch(progress=False)
     assert not any(a.is_identity for a in second.policy.middle)
-    from cortexmt.policies.adapters.training import main
+    second.save()
+    start.unlink()  # a resumed run reads its own epochs, not the file it started from
+    resumed = Trainer(second_config, data, tmp_path / "b", small_encoder)
+    assert resumed.resume_or_start() and resumed.epoch == 1
+    for key, value in second.policy.trainable_state_dict().items():
+        assert torch.equal(value, resumed.policy.trainable_state_dict()[key])
+    import cortexmt.datasets as datasets
+    from cortexmt.policies.adapters.training import STATE_FILE, main
 
+    def no_datasets(tasks):
+        raise datasets.DatasetError("datasets reached")
+
+    monkeypatch.setattr(datasets, "DemoWindows", no_datasets)
+    missing = ["--init-from", str(tmp_path / "missing.safetensors")]
     with pytest.raises(SystemExit):  # refused before any dataset is read
-        main(["--agent", "adapters", "--init-from", str(tmp_path / "missing.safetensors")])
+        main([*missing, "--workdir", str(tmp_path / "fresh")])
     assert "no checkpoint at" in capsys.readouterr().err
+    (tmp_path / "begun").mkdir()
+    (tmp_path / "begun" / STATE_FILE).touch()
+    assert main([*missing, "--workdir", str(tmp_path / "begun")]) == 1
+    assert "datasets reached" in capsys.readouterr().err  # a resumed run does not need the file
     with pytest.raises(ValueError, match="other middle, top"):
         Trainer(
-            config(preset="no-adapters", init_from=str(start)), data, tmp_path / "c", small_encoder
-        )
+            config(preset="no-adapters", init_from=str(first.save())),
+            data,
+            tmp_path / "c",
+            small_encoder,
+        ).resume_or_start()
 
 
 def test_embedding_rows_are_known_task_indices_not_positions():

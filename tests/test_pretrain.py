@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
 
 from cortexmt.policies.encoders import Preprocessing, ViTConfig, build_vit
-from cortexmt.policies.encoders.evaluate import probe_r2
+from cortexmt.policies.encoders.evaluate import ProbeSet, probe_r2, summarise_probe
 from cortexmt.policies.encoders.mae import MAEConfig, MaskedAutoencoder, sincos_positions
 from cortexmt.policies.encoders.pretrain import (
     HELD_OUT_DEMOS,
@@ -130,36 +132,75 @@ def test_held_out_demos_are_the_last_of_the_dataset(monkeypatch):
     assert len(train_part) == 3
 
 
+def probe_set(x, y, valid_dims=3):
+    mask = torch.zeros(y.shape[1])
+    mask[:valid_dims] = 1.0
+    return ProbeSet(x, y, mask.expand(len(x), -1), torch.zeros(len(x), dtype=torch.long))
+
+
+def linear_data(n, seed=0, noise=0.0, dims=8):
+    generator = torch.Generator().manual_seed(seed)
+    x = torch.randn(n, dims, generator=generator)
+    weights = torch.randn(dims, 4, generator=torch.Generator().manual_seed(99))
+    y = torch.tanh(x @ weights) + noise * torch.randn(n, 4, generator=generator)
+    return x, y
+
+
 def test_probe_r2_separates_signal_from_noise():
-    generator = torch.Generator().manual_seed(0)
-    x = torch.randn(1200, 8, generator=generator)
-    weights = torch.randn(8, 4, generator=generator)
-    mask = torch.tensor([1.0, 1.0, 1.0, 0.0]).expand(1200, 4)
-    task = torch.zeros(1200, dtype=torch.long)
-    signal = torch.tanh(x @ weights)
-    noise = torch.randn(1200, 4, generator=generator)
-    fit = probe_r2(
-        x[:1000],
-        signal[:1000],
-        mask[:1000],
-        x[1000:],
-        signal[1000:],
-        mask[1000:],
-        task[1000:],
-        epochs=60,
-    )
-    chance = probe_r2(
-        x[:1000],
-        noise[:1000],
-        mask[:1000],
-        x[1000:],
-        noise[1000:],
-        mask[1000:],
-        task[1000:],
-        epochs=60,
-    )
-    assert fit[0] > 0.9
+    signal = [probe_set(*linear_data(n, seed)) for n, seed in ((1000, 0), (200, 1), (200, 2))]
+    fit, epoch = probe_r2(*signal, epochs=30)
+    assert fit[0] > 0.9 and 1 <= epoch <= 30
+    generator = torch.Generator().manual_seed(3)
+    noise = [
+        probe_set(s.features, torch.randn(s.actions.shape, generator=generator)) for s in signal
+    ]
+    chance, _ = probe_r2(*noise, epochs=30)
     assert chance[0] < 0.1
+
+
+def test_probe_keeps_the_epoch_that_scores_best_on_selection():
+    # 40 noisy samples in 64 dims: the probe overfits as epochs go on.
+    fit = probe_set(*linear_data(40, 0, noise=1.0, dims=64))
+    select = probe_set(*linear_data(400, 1, dims=64))
+    scores = {epochs: probe_r2(fit, select, select, epochs=epochs) for epochs in (1, 3, 40)}
+    (late, best_epoch), (first, _) = scores[40], scores[1]
+    assert best_epoch < 40  # a probe run to the end would have scored lower
+    assert late[0] >= max(first[0], scores[3][0][0])  # the same run's best, over more epochs
+
+
+def test_probe_summary_pairs_the_encoders_seed_by_seed():
+    pretrained = {
+        "per_seed": [{"a": 0.5, "b": 0.3}, {"a": 0.7, "b": 0.1}],
+        "selected_epochs": [3, 4],
+    }
+    random_init = {
+        "per_seed": [{"a": 0.4, "b": 0.2}, {"a": 0.1, "b": 0.3}],
+        "selected_epochs": [2, 2],
+    }
+    summary = summarise_probe(pretrained, random_init)
+    assert summary["pretrained"]["per_seed_mean"] == [0.4, 0.4]
+    assert summary["random_init"]["mean"] == pytest.approx(0.25)
+    assert summary["difference"]["mean"] == pytest.approx(0.15)
+    assert summary["difference"]["se"] == pytest.approx(0.05)  # (0.1, 0.2): sd 0.0707 / sqrt 2
+    assert summary["pretrained"]["per_task"] == {"a": 0.6, "b": 0.2}
+    assert (summary["difference"]["tasks_higher"], summary["difference"]["tasks"]) == (1, 2)
+
+
+def test_export_writes_the_encoder_under_the_name_given(tmp_path):
+    from safetensors import safe_open
+
+    from cortexmt.policies.encoders.pretrain import export
+
+    run = trainer(tmp_path / "work", steps=2)
+    train(run, pool(), checkpoint_every=1, progress=False)
+    path = export(run, 64, tmp_path, "cortexmt-pretrain --steps 2", "tiny-longer")
+    assert path == tmp_path / "tiny-longer.safetensors"
+    with safe_open(path, "pt") as weights:
+        assert weights.metadata()["encoder"] == "tiny-longer"
+        assert set(weights.keys()) == set(build_vit(TINY.encoder).state_dict())
+    card = json.loads((tmp_path / "tiny-longer.json").read_text())
+    assert (card["encoder"], card["steps"]) == ("tiny-longer", 2)
+    assert (tmp_path / "tiny-longer-decoder.safetensors").exists()
 
 
 def test_frame_pool_takes_pretraining_demos_and_noisy_rollouts_once(monkeypatch, tmp_path):
@@ -189,3 +230,49 @@ def test_frame_pool_takes_pretraining_demos_and_noisy_rollouts_once(monkeypatch,
     )
     again = pretrain.task_frames("metaworld-hammer", 4, tmp_path)
     assert len(calls) == pretrain.NOISY_ROLLOUTS and np.array_equal(frames, again)
+
+
+def test_evaluate_encoder_reports_reconstruction_and_a_paired_probe(monkeypatch, tmp_path):
+    """The whole command on a tiny shipped-style encoder and two fake tasks."""
+    from safetensors.torch import save_file
+
+    from cortexmt.policies import encoders
+    from cortexmt.policies.encoders import EncoderSpec
+    from cortexmt.policies.encoders import evaluate as module
+
+    spec = EncoderSpec(
+        "tiny-shipped", TINY.encoder, Preprocessing(None, 32), "safetensors", "x", "test"
+    )
+    monkeypatch.setitem(encoders.ENCODERS, spec.name, spec)
+    model = MaskedAutoencoder(TINY)
+    save_file(model.encoder_state(), tmp_path / "tiny-shipped.safetensors")
+    save_file(model.decoder_state(), tmp_path / "tiny-shipped-decoder.safetensors")
+    monkeypatch.setattr(module, "MAEConfig", lambda encoder: TINY)
+    rng = np.random.default_rng(0)
+
+    def part(n):
+        return pool(n, int(rng.integers(99))), rng.uniform(-1, 1, (n, 30)).astype(np.float32)
+
+    tasks = ("dmc-reacher-easy", "metaworld-hammer")
+    data = {task: {"fit": part(40), "select": part(12), "test": part(12)} for task in tasks}
+    monkeypatch.setattr(module, "gather", lambda image_size: data)
+    out = tmp_path / "eval.json"
+    argv = ["--encoder", "tiny-shipped", "--weights-dir", str(tmp_path), "--out", str(out)]
+    assert module.main([*argv, "--pictures", str(tmp_path / "pictures"), "--probe-seeds", "2"]) == 0
+    report = json.loads(out.read_text())
+    assert report["encoder"] == "tiny-shipped"
+    assert set(report["reconstruction"]) == {"adroit", "dmc", "metaworld", "all"} - {"adroit"}
+    assert report["reconstruction"]["dmc"]["frames"] == 12
+    assert set(report["probe_r2"]) == {"protocol", "patches", "cls"}
+    probe = report["probe_r2"]["patches"]
+    assert len(probe["pretrained"]["per_seed_mean"]) == 2
+    assert set(probe["random_init"]["per_task"]) == set(tasks)
+    assert probe["difference"]["mean"] == pytest.approx(
+        probe["pretrained"]["mean"] - probe["random_init"]["mean"], abs=1e-3
+    )
+    assert sorted(p.name for p in (tmp_path / "pictures").iterdir()) == [
+        "reconstruction-dmc.png",
+        "reconstruction-metaworld.png",
+    ]
+    with pytest.raises(SystemExit):
+        module.main([*argv, "--probe-seeds", "1"])

@@ -33,6 +33,9 @@ from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, imitati
 from cortexmt.policies.encoders import EncoderOutput, make_encoder
 from cortexmt.provenance import cortexmt_home, git_commit
 
+#: The work folder's resume file (optimiser, epoch, configuration); its presence means a run.
+STATE_FILE = "state.safetensors"
+
 
 @dataclass(frozen=True)
 class TrainConfig:
@@ -168,8 +171,6 @@ class Trainer:
         # tasks' indices among the 12 known tasks, whatever subset is trained on.
         self.embedding_rows = embedding_rows(config.tasks)
         self.policy = build_policy(config, encoder)
-        if config.init_from:
-            self._start_from(Path(config.init_from))
         self.optimizer = torch.optim.Adam(
             [p for p in self.policy.parameters() if p.requires_grad], lr=config.lr
         )
@@ -209,7 +210,7 @@ class Trainer:
         return self.config.steps_per_epoch or max(1, len(self.data) // self.config.batch_size)
 
     def state_path(self) -> Path:
-        return self.workdir / "state.safetensors"
+        return self.workdir / STATE_FILE
 
     def save(self) -> Path:
         checkpoint = save_policy(
@@ -219,6 +220,16 @@ class Trainer:
         )
         save_optimiser(self.state_path(), self.optimizer, self.epoch, asdict(self.config))
         return checkpoint
+
+    def resume_or_start(self) -> bool:
+        """Continues the work folder's run (True) or starts one, from ``init_from`` when
+        given (False). A resumed run never rereads ``init_from``: its own epochs replaced it,
+        and the file may be gone."""
+        if self.resume():
+            return True
+        if self.config.init_from:
+            self._start_from(Path(self.config.init_from))
+        return False
 
     def resume(self) -> bool:
         """Continues the run in ``workdir``, if any. A run may be extended (more ``epochs``);
@@ -343,7 +354,7 @@ def validate_agent(agent: str, checkpoint: Path, config: TrainConfig, out: Path)
 def run(config: TrainConfig, data, workdir: Path, progress: bool = True, encoder=None) -> Path:
     trainer = Trainer(config, data, workdir, encoder)
     log = workdir / "log.csv"
-    if trainer.resume():
+    if trainer.resume_or_start():
         print(f"resumed after epoch {trainer.epoch} from {workdir}")
         logged = _logged_row(log, trainer.epoch)
         scored = _validate_if_due(trainer, log, logged)
@@ -523,7 +534,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--export", type=Path, default=None, help="copy the best checkpoint here")
     args = parser.parse_args(argv)
-    if args.init_from and not Path(args.init_from).is_file():
+    name = args.preset if args.agent == "adapters" else args.agent
+    workdir = args.workdir or cortexmt_home() / "train" / f"{name}-s{args.seed}"
+    resuming = (workdir / STATE_FILE).exists()
+    if args.init_from and not resuming and not Path(args.init_from).is_file():
         parser.error(f"--init-from: no checkpoint at {args.init_from}")
     specs = CATALOGUE.resolve(args.tasks)
     if any(spec.split != "known" for spec in specs):
@@ -545,8 +559,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except ValueError as error:
         parser.error(str(error))
-    name = args.preset if args.agent == "adapters" else args.agent
-    workdir = args.workdir or cortexmt_home() / "train" / f"{name}-s{args.seed}"
     try:
         data = DemoWindows(config.tasks)
     except DatasetError as error:

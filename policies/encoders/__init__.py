@@ -1,8 +1,10 @@
 """Frozen pre-trained ViT encoders, found by name.
 
 ``mae-tiny-cortexmt`` is the embedded default (cpu scale, weights shipped under
-``policies/weights``). The paper-scale encoders cannot be downloaded here: their specs are
-registered so a user with the file can pass it, ``make_encoder("vc1-vitb", weights=PATH)``.
+``policies/weights``); ``mae-tiny-cortexmt-10k`` is the same model pretrained longer, shipped
+beside it because the agents were trained on the default's features. The paper-scale
+encoders cannot be downloaded here: their specs are registered so a user with the file can
+pass it, ``make_encoder("vc1-vitb", weights=PATH)``.
 ``pretrained=False`` gives the same architecture randomly initialised (tests, baselines).
 """
 
@@ -42,6 +44,7 @@ __all__ = [
     "get_encoder_spec",
     "make_encoder",
     "register_encoder",
+    "shipped_encoders",
 ]
 
 
@@ -79,16 +82,19 @@ def register_encoder(spec: EncoderSpec) -> EncoderSpec:
     return spec
 
 
-register_encoder(
-    EncoderSpec(
-        "mae-tiny-cortexmt",
-        ViTConfig(image_size=96, patch_size=16, width=192, depth=12, heads=3),
-        Preprocessing(resize=96, crop=96),
-        "safetensors",
-        "mae-tiny-cortexmt.safetensors",
-        "MAE-pretrained by CortexMT on frames of the 12 known tasks (cortexmt-pretrain)",
+for _name, _steps in (("mae-tiny-cortexmt", 3000), ("mae-tiny-cortexmt-10k", 10000)):
+    register_encoder(
+        EncoderSpec(
+            _name,
+            ViTConfig(image_size=96, patch_size=16, width=192, depth=12, heads=3),
+            Preprocessing(resize=96, crop=96),
+            "safetensors",
+            f"{_name}.safetensors",
+            f"MAE-pretrained by CortexMT for {_steps} steps on frames of the 12 known tasks "
+            f"(cortexmt-pretrain --encoder {_name})",
+        )
     )
-)
+del _name, _steps
 register_encoder(
     EncoderSpec(
         "vc1-vitb",
@@ -120,6 +126,11 @@ register_encoder(
         "MAE ImageNet ViT-B/16 as evaluated by PVR (mae_pretrain_vit_base.pth)",
     )
 )
+
+
+def shipped_encoders() -> list[str]:
+    """The encoders whose weights come with CortexMT (those ``cortexmt-pretrain`` makes)."""
+    return [name for name, spec in ENCODERS.items() if spec.shipped_weights is not None]
 
 
 def get_encoder_spec(name: str) -> EncoderSpec:

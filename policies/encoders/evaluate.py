@@ -1,4 +1,4 @@
-"""``cortexmt-evaluate-encoder``: what the shipped encoder learned, on frames it never saw.
+"""``cortexmt-evaluate-encoder``: what a shipped encoder learned, on frames it never saw.
 
 Two measurements, both on the demonstrations :mod:`~cortexmt.policies.encoders.pretrain`
 held out (the last few demos of each known task's dataset):
@@ -7,10 +7,13 @@ held out (the last few demos of each known task's dataset):
   against predicting every masked patch with the image's mean colour; one picture per
   benchmark (input / masked input / output).
 - **Probe**: an MLP regresses the expert's action from frozen features of one frame — every
-  final patch token, flattened, which is what the agents' aggregation layer reads; R² on
-  held-out demos, for the pretrained encoder and for the same architecture randomly
+  final patch token, flattened (what the adapters' aggregation layer reads), and the CLS
+  token (what row (a) reads); R² on held-out demos, for the pretrained encoder and for the same architecture randomly
   initialised. The probe trains on the pretraining demos' frames with their actions
-  (actions never entered pretraining).
+  (actions never entered pretraining), keeps the epoch that scores best on a few of those
+  demos set aside, and runs once per probe seed: one probe's R² moves with its seed (and
+  even with the features' rounding) by as much as the two encoders differ, so the report
+  gives the mean over seeds, its standard error, and the paired difference.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import json
 import shlex
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -27,24 +31,43 @@ import torch
 
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import CATALOGUE
-from cortexmt.policies.encoders import WEIGHTS_DIR, get_encoder_spec, make_encoder
+from cortexmt.metrics import mean_and_standard_error
+from cortexmt.policies.encoders import (
+    WEIGHTS_DIR,
+    Preprocessing,
+    get_encoder_spec,
+    make_encoder,
+    shipped_encoders,
+)
 from cortexmt.policies.encoders.mae import MAEConfig, MaskedAutoencoder
-from cortexmt.policies.encoders.pretrain import ENCODER, known_task_names, split_demos
+from cortexmt.policies.encoders.pretrain import (
+    ENCODER,
+    HELD_OUT_DEMOS,
+    known_task_names,
+    split_demos,
+)
 from cortexmt.provenance import git_commit
 
 #: Every how many steps a held-out frame is taken (reconstruction and probe test).
 EVAL_STRIDE = 5
 #: Every how many steps a pretraining-demo frame becomes a probe training sample.
 PROBE_TRAIN_STRIDE = 4
+#: Pretraining demos per task that pick the probe's epoch instead of training it.
+PROBE_SELECTION_DEMOS = 3
+PROBE_EPOCHS = 30
+#: Probe seeds 0, 1, ...: enough for a standard error over seeds.
+PROBE_SEEDS = 3
+#: The parts of :func:`gather`'s data: probe training, epoch selection, held-out test.
+PROBE_PARTS = ("fit", "select", "test")
 
 
-def load_mae(weights_dir: Path = WEIGHTS_DIR) -> MaskedAutoencoder:
+def load_mae(encoder: str = ENCODER, weights_dir: Path = WEIGHTS_DIR) -> MaskedAutoencoder:
     from safetensors.torch import load_file
 
-    spec = get_encoder_spec(ENCODER)
+    spec = get_encoder_spec(encoder)
     model = MaskedAutoencoder(MAEConfig(encoder=spec.config))
-    model.encoder.load_state_dict(load_file(weights_dir / f"{ENCODER}.safetensors"))
-    decoder = load_file(weights_dir / f"{ENCODER}-decoder.safetensors")
+    model.encoder.load_state_dict(load_file(weights_dir / f"{encoder}.safetensors"))
+    decoder = load_file(weights_dir / f"{encoder}-decoder.safetensors")
     missing, unexpected = model.load_state_dict(decoder, strict=False)
     if unexpected or any(not key.startswith("encoder.") for key in missing):
         raise ValueError(f"decoder file does not match: missing {missing}, unexpected {unexpected}")
@@ -62,14 +85,17 @@ def sample_frames(episodes, stride: int):
 
 
 def gather(image_size: int):
-    """Per known task: probe training frames/actions and held-out frames/actions."""
+    """Per known task, ``{part: (frames, actions)}`` for the :data:`PROBE_PARTS`: the
+    pretraining demos split into probe training and epoch selection, then the held-out demos
+    (the reconstruction's frames too)."""
     data = {}
     for task in known_task_names():
         train, held_out = split_demos(task, image_size)
-        data[task] = (
-            sample_frames(train, PROBE_TRAIN_STRIDE),
-            sample_frames(held_out, EVAL_STRIDE),
-        )
+        data[task] = {
+            "fit": sample_frames(train[:-PROBE_SELECTION_DEMOS], PROBE_TRAIN_STRIDE),
+            "select": sample_frames(train[-PROBE_SELECTION_DEMOS:], PROBE_TRAIN_STRIDE),
+            "test": sample_frames(held_out, EVAL_STRIDE),
+        }
     return data
 
 
@@ -77,9 +103,10 @@ def gather(image_size: int):
 
 
 @torch.no_grad()
-def reconstruct(model: MaskedAutoencoder, frames: np.ndarray, seed: int = 0):
+def reconstruct(
+    model: MaskedAutoencoder, frames: np.ndarray, preprocessing: Preprocessing, seed: int = 0
+):
     """(masks, output images in 0-1, model MSE per image, mean-colour MSE per image)."""
-    preprocessing = get_encoder_spec(ENCODER).preprocessing
     generator = torch.Generator().manual_seed(seed)
     images = preprocessing(torch.from_numpy(frames))
     masks = model.random_masks(len(images), generator)
@@ -98,7 +125,9 @@ def reconstruct(model: MaskedAutoencoder, frames: np.ndarray, seed: int = 0):
     return masks, output, masked_mse(output), masked_mse(colour)
 
 
-def reconstruction_picture(model, frames_by_task: dict[str, np.ndarray], path: Path) -> None:
+def reconstruction_picture(
+    model, preprocessing: Preprocessing, frames_by_task: dict[str, np.ndarray], path: Path
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -108,7 +137,7 @@ def reconstruction_picture(model, frames_by_task: dict[str, np.ndarray], path: P
     figure, axes = plt.subplots(len(tasks), 3, figsize=(6, 2 * len(tasks)), dpi=100, squeeze=False)
     for row, task in enumerate(tasks):
         frame = frames_by_task[task][None]
-        masks, output, _, _ = reconstruct(model, frame, seed=row)
+        masks, output, _, _ = reconstruct(model, frame, preprocessing, seed=row)
         target = torch.from_numpy(frame).permute(0, 3, 1, 2).float() / 255.0
         hidden = model.unpatchify(
             masks[..., None].float().expand(-1, -1, model.patchify(target).shape[-1])
@@ -129,60 +158,156 @@ def reconstruction_picture(model, frames_by_task: dict[str, np.ndarray], path: P
 # --- probe ----------------------------------------------------------------------------
 
 
-def features(encoder, frames: np.ndarray, batch: int = 256) -> torch.Tensor:
-    return torch.cat([out.patches.flatten(1) for _, out in encoder.encode_dataset(frames, batch)])
+@dataclass(frozen=True)
+class ProbeSet:
+    """Frozen features with the expert's actions: ``masks`` marks each task's real action
+    dims in the padded 30, ``tasks`` numbers the rows' tasks."""
+
+    features: torch.Tensor
+    actions: torch.Tensor
+    masks: torch.Tensor
+    tasks: torch.Tensor
 
 
-def probe_r2(
-    train_x, train_y, train_mask, test_x, test_y, test_mask, test_task, seed=0, epochs: int = 30
-) -> dict[int, float]:
-    """Per task id: R² of an MLP probe over the task's real action dims."""
-    torch.manual_seed(seed)
-    mean, std = train_x.mean(0), train_x.std(0) + 1e-6
-    net = torch.nn.Sequential(
-        torch.nn.Linear(train_x.shape[1], 256),
-        torch.nn.ReLU(),
-        torch.nn.Linear(256, 256),
-        torch.nn.ReLU(),
-        torch.nn.Linear(256, train_y.shape[1]),
-    )
-    optimiser = torch.optim.Adam(net.parameters(), lr=1e-3, weight_decay=1e-4)
-    x, generator = (train_x - mean) / std, torch.Generator().manual_seed(seed)
-    for _ in range(epochs):
-        for index in torch.randperm(len(x), generator=generator).split(256):
-            error = (net(x[index]) - train_y[index]).pow(2) * train_mask[index]
-            loss = error.sum() / train_mask[index].sum()
-            optimiser.zero_grad()
-            loss.backward()
-            optimiser.step()
-    with torch.no_grad():
-        predicted = net((test_x - mean) / std)
+#: What the probe reads: every final patch token, flattened (the adapters' aggregation
+#: layer reads them), or the CLS token (row (a)'s per-task heads read it).
+PROBE_FEATURES = {
+    "patches": lambda out: out.patches.flatten(1),
+    "cls": lambda out: out.cls,
+}
+
+
+def features(encoder, frames: np.ndarray, batch: int = 256) -> dict[str, torch.Tensor]:
+    """Each of the :data:`PROBE_FEATURES` of ``frames``, from one encoding pass."""
+    outputs = [out for _, out in encoder.encode_dataset(frames, batch)]
+    return {
+        kind: torch.cat([read(out) for out in outputs]) for kind, read in PROBE_FEATURES.items()
+    }
+
+
+def probe_sets(data, encoder) -> dict[str, dict[str, ProbeSet]]:
+    """``{feature kind: {part: set}}``: the encoder's features of every part of ``data``
+    (see :func:`gather`)."""
+    rows: dict[str, dict[str, list]] = {
+        part: {"x": [], "y": [], "m": [], "t": []} for part in PROBE_PARTS
+    }
+    for task_id, task in enumerate(data):
+        mask = np.asarray(CATALOGUE.get(task).action_mask, dtype=np.float32)
+        for part, (frames, actions) in data[task].items():
+            lists = rows[part]
+            lists["x"].append(features(encoder, frames))
+            lists["y"].append(torch.from_numpy(actions).float())
+            lists["m"].append(torch.from_numpy(np.tile(mask, (len(frames), 1))))
+            lists["t"].append(torch.full((len(frames),), task_id))
+    return {
+        kind: {
+            part: ProbeSet(
+                torch.cat([x[kind] for x in lists["x"]]),
+                *(torch.cat(lists[key]) for key in ("y", "m", "t")),
+            )
+            for part, lists in rows.items()
+        }
+        for kind in PROBE_FEATURES
+    }
+
+
+def task_r2(predicted: torch.Tensor, truth: ProbeSet) -> dict[int, float]:
+    """Per task id: R² over the task's real action dims (1 - residual / total sum of squares)."""
     scores = {}
-    for task in test_task.unique().tolist():
-        rows = test_task == task
-        dims = test_mask[rows][0].bool()
-        truth, guess = test_y[rows][:, dims], predicted[rows][:, dims]
-        residual = (truth - guess).pow(2).sum()
-        total = (truth - truth.mean(0)).pow(2).sum()
+    for task in truth.tasks.unique().tolist():
+        rows = truth.tasks == task
+        dims = truth.masks[rows][0].bool()
+        actual, guess = truth.actions[rows][:, dims], predicted[rows][:, dims]
+        residual = (actual - guess).pow(2).sum()
+        total = (actual - actual.mean(0)).pow(2).sum()
         scores[task] = float(1 - residual / total)
     return scores
 
 
-def run_probe(data, encoder) -> dict[str, float]:
-    parts = {"train": ([], [], [], []), "test": ([], [], [], [])}
-    for task_id, task in enumerate(data):
-        mask = np.asarray(CATALOGUE.get(task).action_mask, dtype=np.float32)
-        for split, (frames, actions) in zip(parts, data[task], strict=True):
-            xs, ys, masks, ids = parts[split]
-            xs.append(features(encoder, frames))
-            ys.append(torch.from_numpy(actions).float())
-            masks.append(torch.from_numpy(np.tile(mask, (len(frames), 1))))
-            ids.append(torch.full((len(frames),), task_id))
-    train = [torch.cat(p) for p in parts["train"]]
-    test = [torch.cat(p) for p in parts["test"]]
-    scores = probe_r2(train[0], train[1], train[2], test[0], test[1], test[2], test[3])
-    names = list(data)
-    return {names[task_id]: round(score, 4) for task_id, score in scores.items()}
+def probe_r2(
+    fit: ProbeSet, select: ProbeSet, test: ProbeSet, seed: int = 0, epochs: int = PROBE_EPOCHS
+) -> tuple[dict[int, float], int]:
+    """(per task id: test R² of an MLP probe, the epoch it was taken at).
+
+    The probe trains on ``fit`` and is kept at the epoch with the best mean R² on ``select``
+    (demos of neither other set): a probe run for a fixed number of epochs overfits some
+    tasks' few demos, and then its test R² says more about the epoch than the features."""
+    torch.manual_seed(seed)
+    mean, std = fit.features.mean(0), fit.features.std(0) + 1e-6
+    net = torch.nn.Sequential(
+        torch.nn.Linear(fit.features.shape[1], 256),
+        torch.nn.ReLU(),
+        torch.nn.Linear(256, 256),
+        torch.nn.ReLU(),
+        torch.nn.Linear(256, fit.actions.shape[1]),
+    )
+    optimiser = torch.optim.Adam(net.parameters(), lr=1e-3, weight_decay=1e-4)
+    x, generator = (fit.features - mean) / std, torch.Generator().manual_seed(seed)
+
+    def predict(probe_set: ProbeSet) -> torch.Tensor:
+        with torch.no_grad():
+            return net((probe_set.features - mean) / std)
+
+    best_score, best_epoch, best_state = -np.inf, 0, None
+    for epoch in range(1, epochs + 1):
+        for index in torch.randperm(len(x), generator=generator).split(256):
+            error = (net(x[index]) - fit.actions[index]).pow(2) * fit.masks[index]
+            loss = error.sum() / fit.masks[index].sum()
+            optimiser.zero_grad()
+            loss.backward()
+            optimiser.step()
+        score = float(np.mean(list(task_r2(predict(select), select).values())))
+        if score > best_score:
+            best_score, best_epoch = score, epoch
+            best_state = {k: v.clone() for k, v in net.state_dict().items()}
+    net.load_state_dict(best_state)
+    return task_r2(predict(test), test), best_epoch
+
+
+def run_probe(data, encoder, seeds: Sequence[int]) -> dict[str, dict]:
+    """Per feature kind, the probe on the encoder's features once per seed (the seed draws
+    the probe's initialisation and batch order)."""
+    names, runs = list(data), {}
+    for kind, sets in probe_sets(data, encoder).items():
+        per_seed, epochs = [], []
+        for seed in seeds:
+            scores, epoch = probe_r2(sets["fit"], sets["select"], sets["test"], seed)
+            per_seed.append({names[task_id]: score for task_id, score in scores.items()})
+            epochs.append(epoch)
+        runs[kind] = {"seeds": list(seeds), "per_seed": per_seed, "selected_epochs": epochs}
+    return runs
+
+
+def summarise_probe(pretrained: dict, random_init: dict) -> dict:
+    """Means over seeds with their standard error, and the paired difference (each seed
+    gives both encoders the same probe initialisation and batch order)."""
+
+    def seed_means(run: dict) -> np.ndarray:
+        return np.array([np.mean(list(scores.values())) for scores in run["per_seed"]])
+
+    def mean_and_se(values: np.ndarray) -> dict[str, float | None]:
+        mean, se = mean_and_standard_error({"seeds": values})  # seeds as the draws
+        return {"mean": round(mean, 4), "se": None if se is None else round(se, 4)}
+
+    def per_task(run: dict) -> dict[str, float]:
+        tasks = run["per_seed"][0]
+        return {t: round(float(np.mean([s[t] for s in run["per_seed"]])), 4) for t in tasks}
+
+    summary = {}
+    for label, run in (("pretrained", pretrained), ("random_init", random_init)):
+        summary[label] = {
+            **mean_and_se(seed_means(run)),
+            "per_seed_mean": [round(float(v), 4) for v in seed_means(run)],
+            "selected_epochs": run["selected_epochs"],
+            "per_task": per_task(run),
+        }
+    ours, theirs = per_task(pretrained), per_task(random_init)
+    summary["difference"] = {
+        **mean_and_se(seed_means(pretrained) - seed_means(random_init)),
+        "tasks_higher": sum(ours[t] > theirs[t] for t in ours),
+        "tasks": len(ours),
+    }
+    return summary
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -191,63 +316,96 @@ def main(argv: Sequence[str] | None = None) -> int:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
+    parser.add_argument("--encoder", default=ENCODER, choices=shipped_encoders())
     parser.add_argument("--weights-dir", type=Path, default=WEIGHTS_DIR)
-    parser.add_argument("--pictures", type=Path, default=Path("docs/encoder"))
-    parser.add_argument("--out", type=Path, default=WEIGHTS_DIR / f"{ENCODER}-eval.json")
+    parser.add_argument(
+        "--pictures", type=Path, default=None, help="default docs/encoder/<encoder>"
+    )
+    parser.add_argument(
+        "--out", type=Path, default=None, help="default <weights-dir>/<encoder>-eval.json"
+    )
+    parser.add_argument(
+        "--probe-seeds", type=int, default=PROBE_SEEDS, help="probe seeds 0, 1, ..."
+    )
     args = parser.parse_args(argv)
-    spec = get_encoder_spec(ENCODER)
+    if args.probe_seeds < 2:
+        parser.error(
+            f"--probe-seeds must be >= 2 (a standard error needs two), got {args.probe_seeds}"
+        )
+    spec = get_encoder_spec(args.encoder)
+    pictures = args.pictures or Path("docs/encoder") / spec.name
+    out = args.out or args.weights_dir / f"{spec.name}-eval.json"
+    weights = args.weights_dir / f"{spec.name}.safetensors"
     data = gather(spec.config.image_size)
-    model = load_mae(args.weights_dir)
     report: dict = {
-        "encoder": ENCODER,
+        "encoder": spec.name,
         "commit": git_commit(),
         "command": shlex.join(
             ["cortexmt-evaluate-encoder", *(sys.argv[1:] if argv is None else argv)]
         ),
-        "reconstruction": {},
-        "probe_r2": {},
+        "reconstruction": reconstruction_report(
+            load_mae(spec.name, args.weights_dir), spec.preprocessing, data, pictures
+        ),
     }
-    totals = {"model": [], "mean_colour": []}
-    for benchmark in ("adroit", "dmc", "metaworld"):
+    runs = {
+        label: run_probe(
+            data, make_encoder(spec.name, weights, pretrained=pretrained), range(args.probe_seeds)
+        )
+        for label, pretrained in (("pretrained", True), ("random_init", False))
+    }
+    report["probe_r2"] = {
+        "protocol": f"MLP 256-256 on each feature kind; trains on all but the last "
+        f"{PROBE_SELECTION_DEMOS} pretraining demos per task (every {PROBE_TRAIN_STRIDE}th "
+        f"frame), keeps the best of {PROBE_EPOCHS} epochs by mean R2 on those "
+        f"{PROBE_SELECTION_DEMOS}, tests on the {HELD_OUT_DEMOS} held-out demos (every "
+        f"{EVAL_STRIDE}th frame); seeds 0-{args.probe_seeds - 1}, se over seeds",
+        **{
+            kind: summarise_probe(runs["pretrained"][kind], runs["random_init"][kind])
+            for kind in PROBE_FEATURES
+        },
+    }
+    write_atomically(out, lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2) + "\n"))
+    print(json.dumps(report["reconstruction"]["all"]))
+    for kind in PROBE_FEATURES:
+        probe = report["probe_r2"][kind]
+        print(kind, {k: (probe[k]["mean"], probe[k]["se"]) for k in (*runs, "difference")})
+    return 0
+
+
+def reconstruction_report(
+    model: MaskedAutoencoder, preprocessing: Preprocessing, data, pictures: Path
+) -> dict:
+    """Masked-patch MSE against the mean-colour guess, per benchmark and over all, and the
+    pictures (one per benchmark, the middle held-out frame of each task)."""
+    report, totals = {}, {"model": [], "mean_colour": []}
+    for benchmark in dict.fromkeys(CATALOGUE.get(t).benchmark for t in data):
         tasks = [t for t in data if CATALOGUE.get(t).benchmark == benchmark]
         model_mse, colour_mse = [], []
         for task in tasks:
-            _, _, ours, colour = reconstruct(model, data[task][1][0])
+            _, _, ours, colour = reconstruct(model, data[task]["test"][0], preprocessing)
             model_mse.append(ours)
             colour_mse.append(colour)
-        ours, colour = torch.cat(model_mse).mean().item(), torch.cat(colour_mse).mean().item()
         totals["model"] += model_mse
         totals["mean_colour"] += colour_mse
-        report["reconstruction"][benchmark] = {
+        report[benchmark] = {
             "frames": sum(len(m) for m in model_mse),
-            "model_mse": round(ours, 6),
-            "mean_colour_mse": round(colour, 6),
-            "ratio": round(ours / colour, 4),
+            **_ratio(model_mse, colour_mse),
         }
-        middle = {t: data[t][1][0][len(data[t][1][0]) // 2] for t in tasks}
-        reconstruction_picture(model, middle, args.pictures / f"reconstruction-{benchmark}.png")
-    ours = torch.cat(totals["model"]).mean().item()
-    colour = torch.cat(totals["mean_colour"]).mean().item()
-    report["reconstruction"]["all"] = {
+        middle = {t: data[t]["test"][0][len(data[t]["test"][0]) // 2] for t in tasks}
+        reconstruction_picture(
+            model, preprocessing, middle, pictures / f"reconstruction-{benchmark}.png"
+        )
+    report["all"] = _ratio(totals["model"], totals["mean_colour"])
+    return report
+
+
+def _ratio(model_mse: list[torch.Tensor], colour_mse: list[torch.Tensor]) -> dict[str, float]:
+    ours, colour = torch.cat(model_mse).mean().item(), torch.cat(colour_mse).mean().item()
+    return {
         "model_mse": round(ours, 6),
         "mean_colour_mse": round(colour, 6),
         "ratio": round(ours / colour, 4),
     }
-    for label, pretrained in (("pretrained", True), ("random_init", False)):
-        encoder = make_encoder(
-            ENCODER, args.weights_dir / f"{ENCODER}.safetensors", pretrained=pretrained
-        )
-        per_task = run_probe(data, encoder)
-        report["probe_r2"][label] = {
-            "mean": round(float(np.mean(list(per_task.values()))), 4),
-            "per_task": per_task,
-        }
-    write_atomically(
-        args.out, lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2) + "\n")
-    )
-    print(json.dumps({k: report[k] for k in ("reconstruction",)}, indent=2))
-    print({label: v["mean"] for label, v in report["probe_r2"].items()})
-    return 0
 
 
 if __name__ == "__main__":

@@ -10,7 +10,10 @@ pool (one file per task, built once), ``state.pt`` (weights, optimiser and step,
 ``--checkpoint-every`` steps, atomically), ``log.csv`` and ``loss.png``. A re-run resumes
 where the last checkpoint left off, and the batches and masks of a step depend only on
 ``(seed, step)``, so an interrupted run ends where an uninterrupted one would.
-``--export DIR`` writes the encoder (timm key names), its decoder and a model card.
+``--export DIR`` writes the encoder (timm key names), its decoder and a model card, under
+the name ``--encoder`` gives: a registered CortexMT encoder whose weights ship (agents refer
+to their encoder by name and file hash, so a longer run ships under a name of its own
+instead of replacing the weights they were trained on).
 """
 
 from __future__ import annotations
@@ -30,10 +33,16 @@ import torch
 
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import CATALOGUE
-from cortexmt.policies.encoders import WEIGHTS_DIR, Preprocessing, get_encoder_spec
+from cortexmt.policies.encoders import (
+    WEIGHTS_DIR,
+    Preprocessing,
+    get_encoder_spec,
+    shipped_encoders,
+)
 from cortexmt.policies.encoders.mae import MAEConfig, MaskedAutoencoder
 from cortexmt.provenance import cortexmt_home, git_commit
 
+#: The encoder the agents use by default, and the one pretraining writes unless told.
 ENCODER = "mae-tiny-cortexmt"
 #: Demonstrations per known task kept out of pretraining (the evaluation frames).
 HELD_OUT_DEMOS = 5
@@ -243,7 +252,7 @@ def read_log(path: Path) -> list[dict[str, float]]:
     return [rows[step] for step in sorted(rows)]
 
 
-def plot_loss(log_path: Path, image_path: Path) -> None:
+def plot_loss(log_path: Path, image_path: Path, encoder: str = ENCODER) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -256,7 +265,7 @@ def plot_loss(log_path: Path, image_path: Path) -> None:
         xlabel="step",
         ylabel="masked-patch MSE (normalised pixels)",
         yscale="log",
-        title=f"{ENCODER} MAE pretraining",
+        title=f"{encoder} MAE pretraining",
     )
     axis.grid(alpha=0.3)
     figure.tight_layout()
@@ -267,17 +276,19 @@ def plot_loss(log_path: Path, image_path: Path) -> None:
 # --- export ---------------------------------------------------------------------------
 
 
-def export(trainer: Trainer, pool_size: int, out_dir: Path, command: str) -> Path:
+def export(
+    trainer: Trainer, pool_size: int, out_dir: Path, command: str, encoder: str = ENCODER
+) -> Path:
     from safetensors.torch import save_file
 
     model, rows = trainer.model, read_log(trainer.workdir / "log.csv")
-    encoder_path = out_dir / f"{ENCODER}.safetensors"
-    metadata = {"encoder": ENCODER, "steps": str(trainer.step), "commit": git_commit()}
+    encoder_path = out_dir / f"{encoder}.safetensors"
+    metadata = {"encoder": encoder, "steps": str(trainer.step), "commit": git_commit()}
     write_atomically(encoder_path, lambda tmp: save_file(model.encoder_state(), tmp, metadata))
-    decoder_path = out_dir / f"{ENCODER}-decoder.safetensors"
+    decoder_path = out_dir / f"{encoder}-decoder.safetensors"
     write_atomically(decoder_path, lambda tmp: save_file(model.decoder_state(), tmp, metadata))
     card = {
-        "encoder": ENCODER,
+        "encoder": encoder,
         "architecture": asdict(trainer.mae_config),
         "pretraining": asdict(trainer.config),
         "data": {
@@ -295,7 +306,7 @@ def export(trainer: Trainer, pool_size: int, out_dir: Path, command: str) -> Pat
         "command": command,
     }
     write_atomically(
-        out_dir / f"{ENCODER}.json",
+        out_dir / f"{encoder}.json",
         lambda tmp: Path(tmp).write_text(json.dumps(card, indent=2) + "\n"),
     )
     return encoder_path
@@ -333,6 +344,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help=f"write the weights and model card there (default {WEIGHTS_DIR})",
     )
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    parser.add_argument(
+        "--encoder",
+        default=ENCODER,
+        choices=shipped_encoders(),
+        help="the name it exports under, and its architecture",
+    )
     args = parser.parse_args(argv)
     for name in ("steps", "batch_size", "checkpoint_every"):
         if getattr(args, name) < 1:
@@ -342,8 +359,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     config = PretrainConfig(
         steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed
     )
-    spec = get_encoder_spec(ENCODER)
-    workdir = args.workdir or cortexmt_home() / "pretrain" / ENCODER
+    spec = get_encoder_spec(args.encoder)
+    workdir = args.workdir or cortexmt_home() / "pretrain" / spec.name
     workdir.mkdir(parents=True, exist_ok=True)
     from cortexmt.datasets import DatasetError
 
@@ -353,15 +370,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"cortexmt-pretrain: {error}", file=sys.stderr)
         return 1
     print(f"frame pool: {len(pool)} frames of {len(known_task_names())} known tasks")
-    trainer = Trainer(MAEConfig(encoder=spec.config), config, workdir)
+    trainer = Trainer(MAEConfig(encoder=spec.config), config, workdir, spec.preprocessing)
     if trainer.resume():
         print(f"resumed at step {trainer.step} from {trainer.checkpoint_path}")
     train(trainer, pool, args.checkpoint_every)
-    plot_loss(workdir / "log.csv", workdir / "loss.png")
+    plot_loss(workdir / "log.csv", workdir / "loss.png", spec.name)
     if args.export is not None:
         command = shlex.join(["cortexmt-pretrain", *(sys.argv[1:] if argv is None else argv)])
-        path = export(trainer, len(pool), args.export, command)
-        plot_loss(workdir / "log.csv", args.export / f"{ENCODER}-loss.png")
+        path = export(trainer, len(pool), args.export, command, spec.name)
+        plot_loss(workdir / "log.csv", args.export / f"{spec.name}-loss.png", spec.name)
         print(f"exported {path}")
     return 0
 
