@@ -170,18 +170,20 @@ def test_probe_keeps_the_epoch_that_scores_best_on_selection():
 
 def test_probe_summary_pairs_the_encoders_seed_by_seed():
     pretrained = {
-        "per_seed": [{"a": 0.5, "b": 0.3}, {"a": 0.7, "b": 0.1}],
+        "per_seed": [{"a": 0.5, "b": 0.3}, {"a": 0.7, "b": 0.1}],  # a floor at 0 changes nothing
         "selected_epochs": [3, 4],
     }
     random_init = {
-        "per_seed": [{"a": 0.4, "b": 0.2}, {"a": 0.1, "b": 0.3}],
+        "per_seed": [{"a": 0.4, "b": 0.2}, {"a": -0.9, "b": 0.3}],
         "selected_epochs": [2, 2],
     }
     summary = summarise_probe(pretrained, random_init)
     assert summary["pretrained"]["per_seed_mean"] == [0.4, 0.4]
-    assert summary["random_init"]["mean"] == pytest.approx(0.25)
-    assert summary["difference"]["mean"] == pytest.approx(0.15)
-    assert summary["difference"]["se"] == pytest.approx(0.05)  # (0.1, 0.2): sd 0.0707 / sqrt 2
+    assert summary["random_init"]["mean"] == pytest.approx(0.0)  # seeds 0.3 and -0.3
+    assert summary["difference"]["mean"] == pytest.approx(0.4)
+    assert summary["difference"]["se"] == pytest.approx(0.3)  # (0.1, 0.7): sd 0.424 / sqrt 2
+    assert summary["random_init"]["floored"]["mean"] == pytest.approx(0.225)  # 0.3 and 0.15
+    assert summary["difference"]["floored"]["mean"] == pytest.approx(0.175)
     assert summary["pretrained"]["per_task"] == {"a": 0.6, "b": 0.2}
     assert (summary["difference"]["tasks_higher"], summary["difference"]["tasks"]) == (1, 2)
 

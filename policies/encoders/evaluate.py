@@ -6,14 +6,15 @@ held out (the last few demos of each known task's dataset):
 - **Reconstruction**: masked-patch MSE in pixel units (0-1) of the shipped encoder + decoder,
   against predicting every masked patch with the image's mean colour; one picture per
   benchmark (input / masked input / output).
-- **Probe**: an MLP regresses the expert's action from frozen features of one frame — every
-  final patch token, flattened (what the adapters' aggregation layer reads), and the CLS
-  token (what row (a) reads); R² on held-out demos, for the pretrained encoder and for the same architecture randomly
-  initialised. The probe trains on the pretraining demos' frames with their actions
-  (actions never entered pretraining), keeps the epoch that scores best on a few of those
-  demos set aside, and runs once per probe seed: one probe's R² moves with its seed (and
-  even with the features' rounding) by as much as the two encoders differ, so the report
-  gives the mean over seeds, its standard error, and the paired difference.
+- **Probe**: an MLP regresses the expert's action from frozen features of one frame (every
+  final patch token, flattened, which the adapters' aggregation layer reads; and the CLS
+  token, which row (a) reads); R² on held-out demos, for the pretrained encoder and for the
+  same architecture randomly initialised. The probe trains on the pretraining demos' frames
+  with their actions (actions never entered pretraining), keeps the epoch that scores best
+  on a few of those demos set aside, and runs once per probe seed: one probe's R² moves
+  with its seed (and even with the features' rounding) by as much as the two encoders
+  differ, so the report gives the mean over seeds, its standard error, and the paired
+  difference.
 """
 
 from __future__ import annotations
@@ -280,10 +281,16 @@ def run_probe(data, encoder, seeds: Sequence[int]) -> dict[str, dict]:
 
 def summarise_probe(pretrained: dict, random_init: dict) -> dict:
     """Means over seeds with their standard error, and the paired difference (each seed
-    gives both encoders the same probe initialisation and batch order)."""
+    gives both encoders the same probe initialisation and batch order).
 
-    def seed_means(run: dict) -> np.ndarray:
-        return np.array([np.mean(list(scores.values())) for scores in run["per_seed"]])
+    ``floored`` is the same with each task's R² floored at 0 first: a probe worse than
+    predicting the mean tells nothing, and one task's failed extrapolation (R² of -2 on
+    new reacher targets) should not carry a 12-task mean."""
+
+    def seed_means(run: dict, floor: float = -np.inf) -> np.ndarray:
+        return np.array(
+            [np.mean(np.maximum(list(scores.values()), floor)) for scores in run["per_seed"]]
+        )
 
     def mean_and_se(values: np.ndarray) -> dict[str, float | None]:
         mean, se = mean_and_standard_error({"seeds": values})  # seeds as the draws
@@ -297,6 +304,7 @@ def summarise_probe(pretrained: dict, random_init: dict) -> dict:
     for label, run in (("pretrained", pretrained), ("random_init", random_init)):
         summary[label] = {
             **mean_and_se(seed_means(run)),
+            "floored": mean_and_se(seed_means(run, floor=0.0)),
             "per_seed_mean": [round(float(v), 4) for v in seed_means(run)],
             "selected_epochs": run["selected_epochs"],
             "per_task": per_task(run),
@@ -304,6 +312,7 @@ def summarise_probe(pretrained: dict, random_init: dict) -> dict:
     ours, theirs = per_task(pretrained), per_task(random_init)
     summary["difference"] = {
         **mean_and_se(seed_means(pretrained) - seed_means(random_init)),
+        "floored": mean_and_se(seed_means(pretrained, 0.0) - seed_means(random_init, 0.0)),
         "tasks_higher": sum(ours[t] > theirs[t] for t in ours),
         "tasks": len(ours),
     }
