@@ -13,7 +13,9 @@ from cortexmt.policies.encoders import (
     get_encoder_spec,
     make_encoder,
     register_encoder,
+    shipped_encoders,
 )
+from cortexmt.policies.encoders.checkpoints import file_sha256
 
 
 def frames(n=2, size=96, seed=0):
@@ -98,6 +100,15 @@ def test_registry_lists_the_paper_backbones_and_rejects_duplicates():
         register_encoder(ENCODERS["vc1-vitb"])
     with pytest.raises(KeyError, match="unknown encoder 'vc2'"):
         make_encoder("vc2")
+
+
+@pytest.mark.parametrize("name", shipped_encoders())
+def test_every_shipped_encoder_loads_its_committed_weights(name):
+    encoder = make_encoder(name)  # a strict load: a missing file or key fails here
+    assert encoder.reference == {
+        "name": name,
+        "weights_sha256": file_sha256(get_encoder_spec(name).default_weights),
+    }
 
 
 def test_paper_checkpoints_must_be_supplied():
