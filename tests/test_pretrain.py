@@ -243,7 +243,12 @@ def test_evaluate_encoder_reports_reconstruction_and_a_paired_probe(monkeypatch,
     from cortexmt.policies.encoders import evaluate as module
 
     spec = EncoderSpec(
-        "tiny-shipped", TINY.encoder, Preprocessing(None, 32), "safetensors", "x", "test"
+        "tiny-shipped",
+        TINY.encoder,
+        Preprocessing(None, 32),
+        "safetensors",
+        "tiny-shipped.safetensors",
+        "test",
     )
     monkeypatch.setitem(encoders.ENCODERS, spec.name, spec)
     model = MaskedAutoencoder(TINY)

@@ -67,7 +67,7 @@ def load_mae(encoder: str = ENCODER, weights_dir: Path = WEIGHTS_DIR) -> MaskedA
 
     spec = get_encoder_spec(encoder)
     model = MaskedAutoencoder(MAEConfig(encoder=spec.config))
-    model.encoder.load_state_dict(load_file(weights_dir / f"{encoder}.safetensors"))
+    model.encoder.load_state_dict(load_file(weights_dir / spec.shipped_weights))
     decoder = load_file(weights_dir / f"{encoder}-decoder.safetensors")
     missing, unexpected = model.load_state_dict(decoder, strict=False)
     if unexpected or any(not key.startswith("encoder.") for key in missing):
@@ -344,7 +344,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     spec = get_encoder_spec(args.encoder)
     pictures = args.pictures or Path("docs/encoder") / spec.name
     out = args.out or args.weights_dir / f"{spec.name}-eval.json"
-    weights = args.weights_dir / f"{spec.name}.safetensors"
+    weights = args.weights_dir / spec.shipped_weights
     data = gather(spec.config.image_size)
     report: dict = {
         "encoder": spec.name,
