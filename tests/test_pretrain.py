@@ -188,21 +188,42 @@ def test_probe_summary_pairs_the_encoders_seed_by_seed():
     assert (summary["difference"]["tasks_higher"], summary["difference"]["tasks"]) == (1, 2)
 
 
-def test_export_writes_the_encoder_under_the_name_given(tmp_path):
+def tiny_spec(name: str, weights: str, steps: int | None = None):
+    from cortexmt.policies.encoders import EncoderSpec
+
+    return EncoderSpec(
+        name, TINY.encoder, Preprocessing(None, 32), "safetensors", weights, "test", steps
+    )
+
+
+def test_export_writes_the_files_the_spec_names(tmp_path):
     from safetensors import safe_open
 
     from cortexmt.policies.encoders.pretrain import export
 
     run = trainer(tmp_path / "work", steps=2)
     train(run, pool(), checkpoint_every=1, progress=False)
-    path = export(run, 64, tmp_path, "cortexmt-pretrain --steps 2", "tiny-longer")
-    assert path == tmp_path / "tiny-longer.safetensors"
+    spec = tiny_spec("tiny-longer", "tiny-v2.safetensors", steps=2)
+    path = export(run, 64, tmp_path, "cortexmt-pretrain --steps 2", spec)
+    assert path == tmp_path / "tiny-v2.safetensors"
     with safe_open(path, "pt") as weights:
         assert weights.metadata()["encoder"] == "tiny-longer"
         assert set(weights.keys()) == set(build_vit(TINY.encoder).state_dict())
-    card = json.loads((tmp_path / "tiny-longer.json").read_text())
+    card = json.loads((tmp_path / "tiny-v2.json").read_text())
     assert (card["encoder"], card["steps"]) == ("tiny-longer", 2)
-    assert (tmp_path / "tiny-longer-decoder.safetensors").exists()
+    assert (tmp_path / "tiny-v2-decoder.safetensors").exists()
+
+
+def test_pretrain_refuses_to_export_a_run_of_another_length_than_registered(capsys, tmp_path):
+    from cortexmt.policies.encoders import get_encoder_spec
+    from cortexmt.policies.encoders.pretrain import main
+
+    assert get_encoder_spec("mae-tiny-cortexmt-10k").pretraining_steps == 10000
+    argv = ["--encoder", "mae-tiny-cortexmt-10k", "--workdir", str(tmp_path), "--export"]
+    with pytest.raises(SystemExit):
+        main([*argv, str(tmp_path / "out"), "--steps", "3000"])
+    assert "registered as 10000 steps" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # refused before any frame was gathered
 
 
 def test_frame_pool_takes_pretraining_demos_and_noisy_rollouts_once(monkeypatch, tmp_path):
@@ -235,25 +256,19 @@ def test_frame_pool_takes_pretraining_demos_and_noisy_rollouts_once(monkeypatch,
 
 
 def test_evaluate_encoder_reports_reconstruction_and_a_paired_probe(monkeypatch, tmp_path):
-    """The whole command on a tiny shipped-style encoder and two fake tasks."""
+    """The whole command on a tiny shipped-style encoder and two fake tasks; then the same
+    run's pretraining checkpoint, which must measure exactly as its exported files do."""
     from safetensors.torch import save_file
 
     from cortexmt.policies import encoders
-    from cortexmt.policies.encoders import EncoderSpec
     from cortexmt.policies.encoders import evaluate as module
 
-    spec = EncoderSpec(
-        "tiny-shipped",
-        TINY.encoder,
-        Preprocessing(None, 32),
-        "safetensors",
-        "tiny-shipped.safetensors",
-        "test",
-    )
+    spec = tiny_spec("tiny-shipped", "tiny-shipped.safetensors")
     monkeypatch.setitem(encoders.ENCODERS, spec.name, spec)
-    model = MaskedAutoencoder(TINY)
-    save_file(model.encoder_state(), tmp_path / "tiny-shipped.safetensors")
-    save_file(model.decoder_state(), tmp_path / "tiny-shipped-decoder.safetensors")
+    run = trainer(tmp_path / "work", steps=2)
+    train(run, pool(), checkpoint_every=1, progress=False)
+    save_file(run.model.encoder_state(), tmp_path / "tiny-shipped.safetensors")
+    save_file(run.model.decoder_state(), tmp_path / "tiny-shipped-decoder.safetensors")
     monkeypatch.setattr(module, "MAEConfig", lambda encoder: TINY)
     rng = np.random.default_rng(0)
 
@@ -268,6 +283,8 @@ def test_evaluate_encoder_reports_reconstruction_and_a_paired_probe(monkeypatch,
     assert module.main([*argv, "--pictures", str(tmp_path / "pictures"), "--probe-seeds", "2"]) == 0
     report = json.loads(out.read_text())
     assert report["encoder"] == "tiny-shipped"
+    shipped = tmp_path / "tiny-shipped.safetensors"
+    assert report["weights"]["sha256"] == encoders.file_sha256(shipped)
     assert set(report["reconstruction"]) == {"adroit", "dmc", "metaworld", "all"} - {"adroit"}
     assert report["reconstruction"]["dmc"]["frames"] == 12
     assert set(report["probe_r2"]) == {"protocol", "patches", "cls"}
@@ -283,3 +300,14 @@ def test_evaluate_encoder_reports_reconstruction_and_a_paired_probe(monkeypatch,
     ]
     with pytest.raises(SystemExit):
         module.main([*argv, "--probe-seeds", "1"])
+
+    state = ["--encoder", "tiny-shipped", "--pretraining-state", str(run.checkpoint_path)]
+    with pytest.raises(SystemExit):  # without --out it would replace the shipped report
+        module.main(state)
+    from_state = tmp_path / "from-state.json"
+    assert module.main([*state, "--out", str(from_state), "--probe-seeds", "2"]) == 0
+    checkpoint = json.loads(from_state.read_text())
+    assert checkpoint["weights"]["step"] == 2
+    assert (tmp_path / "from-state-pictures" / "reconstruction-dmc.png").exists()
+    for part in ("reconstruction", "probe_r2"):
+        assert checkpoint[part] == report[part]

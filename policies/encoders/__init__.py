@@ -58,6 +58,9 @@ class EncoderSpec:
     shipped_weights: str | None
     #: Where the weights come from, for error messages and model cards.
     source: str
+    #: For weights CortexMT makes: the ``cortexmt-pretrain`` steps they were registered with,
+    #: so an export under this name cannot ship a run of another length.
+    pretraining_steps: int | None = None
 
     def __post_init__(self) -> None:
         if self.checkpoint_format not in FORMATS:
@@ -66,6 +69,13 @@ class EncoderSpec:
     @property
     def default_weights(self) -> Path | None:
         return None if self.shipped_weights is None else WEIGHTS_DIR / self.shipped_weights
+
+    def companion(self, suffix: str) -> str:
+        """The name of a file shipped beside the weights: ``-decoder.safetensors``, ``.json``
+        (the model card), ``-eval.json``, ``-loss.png``."""
+        if self.shipped_weights is None:
+            raise ValueError(f"{self.name}: its weights are not shipped, so nothing is beside them")
+        return self.shipped_weights.removesuffix(".safetensors") + suffix
 
 
 VIT_B16_224 = ViTConfig(image_size=224, patch_size=16, width=768, depth=12, heads=12)
@@ -92,6 +102,7 @@ for _name, _steps in (("mae-tiny-cortexmt", 3000), ("mae-tiny-cortexmt-10k", 100
             f"{_name}.safetensors",
             f"MAE-pretrained by CortexMT for {_steps} steps on frames of the 12 known tasks "
             f"(cortexmt-pretrain --encoder {_name})",
+            pretraining_steps=_steps,
         )
     )
 del _name, _steps

@@ -23,6 +23,7 @@ import argparse
 import json
 import shlex
 import sys
+import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,11 +36,13 @@ from cortexmt.catalogue import CATALOGUE
 from cortexmt.metrics import mean_and_standard_error
 from cortexmt.policies.encoders import (
     WEIGHTS_DIR,
+    EncoderSpec,
     Preprocessing,
     get_encoder_spec,
     make_encoder,
     shipped_encoders,
 )
+from cortexmt.policies.encoders.checkpoints import file_sha256
 from cortexmt.policies.encoders.mae import MAEConfig, MaskedAutoencoder
 from cortexmt.policies.encoders.pretrain import (
     ENCODER,
@@ -60,6 +63,8 @@ PROBE_EPOCHS = 30
 PROBE_SEEDS = 3
 #: The parts of :func:`gather`'s data: probe training, epoch selection, held-out test.
 PROBE_PARTS = ("fit", "select", "test")
+#: The two encoders the probe compares: the weights measured, and their architecture untrained.
+PROBE_RUNS = ("pretrained", "random_init")
 
 
 def load_mae(encoder: str = ENCODER, weights_dir: Path = WEIGHTS_DIR) -> MaskedAutoencoder:
@@ -68,11 +73,25 @@ def load_mae(encoder: str = ENCODER, weights_dir: Path = WEIGHTS_DIR) -> MaskedA
     spec = get_encoder_spec(encoder)
     model = MaskedAutoencoder(MAEConfig(encoder=spec.config))
     model.encoder.load_state_dict(load_file(weights_dir / spec.shipped_weights))
-    decoder = load_file(weights_dir / f"{encoder}-decoder.safetensors")
+    decoder = load_file(weights_dir / spec.companion("-decoder.safetensors"))
     missing, unexpected = model.load_state_dict(decoder, strict=False)
     if unexpected or any(not key.startswith("encoder.") for key in missing):
         raise ValueError(f"decoder file does not match: missing {missing}, unexpected {unexpected}")
     return model.eval()
+
+
+def unpack_pretraining_state(state_path: Path, spec: EncoderSpec, out_dir: Path) -> int:
+    """Write a ``cortexmt-pretrain`` checkpoint's encoder and decoder as the files ``spec``
+    ships, so a run part-way is measured exactly as a shipped encoder is; returns its step."""
+    from safetensors.torch import save_file
+
+    # A local pretraining checkpoint (weights, optimiser, step): tensors and numbers only.
+    state = torch.load(state_path, weights_only=True)
+    model = MaskedAutoencoder(MAEConfig(encoder=spec.config))
+    model.load_state_dict(state["model"])
+    save_file(model.encoder_state(), out_dir / spec.shipped_weights)
+    save_file(model.decoder_state(), out_dir / spec.companion("-decoder.safetensors"))
+    return int(state["step"])
 
 
 def sample_frames(episodes, stride: int):
@@ -326,9 +345,20 @@ def main(argv: Sequence[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument("--encoder", default=ENCODER, choices=shipped_encoders())
-    parser.add_argument("--weights-dir", type=Path, default=WEIGHTS_DIR)
+    source = parser.add_mutually_exclusive_group()
+    source.add_argument("--weights-dir", type=Path, default=WEIGHTS_DIR)
+    source.add_argument(
+        "--pretraining-state",
+        type=Path,
+        default=None,
+        help="measure a cortexmt-pretrain checkpoint (a work folder's state.pt) of --encoder's "
+        "architecture instead of its exported files, e.g. a run part-way; needs --out",
+    )
     parser.add_argument(
-        "--pictures", type=Path, default=None, help="default docs/encoder/<encoder>"
+        "--pictures",
+        type=Path,
+        default=None,
+        help="default docs/encoder/<encoder>, or <out without .json>-pictures for a checkpoint",
     )
     parser.add_argument(
         "--out", type=Path, default=None, help="default <weights-dir>/<encoder>-eval.json"
@@ -342,43 +372,64 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"--probe-seeds must be >= 2 (a standard error needs two), got {args.probe_seeds}"
         )
     spec = get_encoder_spec(args.encoder)
-    pictures = args.pictures or Path("docs/encoder") / spec.name
-    out = args.out or args.weights_dir / f"{spec.name}-eval.json"
-    weights = args.weights_dir / spec.shipped_weights
+    command = shlex.join(["cortexmt-evaluate-encoder", *(sys.argv[1:] if argv is None else argv)])
+    if args.pretraining_state is None:
+        out = args.out or args.weights_dir / spec.companion("-eval.json")
+        pictures = args.pictures or Path("docs/encoder") / spec.name
+        report = evaluate(spec, args.weights_dir, pictures, args.probe_seeds, command)
+        report["weights"] = {"sha256": file_sha256(args.weights_dir / spec.shipped_weights)}
+    else:
+        if args.out is None:
+            parser.error("--pretraining-state needs --out (the shipped report is not replaced)")
+        if not args.pretraining_state.is_file():
+            parser.error(f"--pretraining-state: no file at {args.pretraining_state}")
+        out = args.out
+        pictures = args.pictures or out.with_name(f"{out.stem}-pictures")
+        with tempfile.TemporaryDirectory() as unpacked:
+            step = unpack_pretraining_state(args.pretraining_state, spec, Path(unpacked))
+            report = evaluate(spec, Path(unpacked), pictures, args.probe_seeds, command)
+        report["weights"] = {
+            "pretraining_state": str(args.pretraining_state),
+            "step": step,
+            "sha256": file_sha256(args.pretraining_state),
+        }
+    write_atomically(out, lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2) + "\n"))
+    print(json.dumps(report["reconstruction"]["all"]))
+    for kind in PROBE_FEATURES:
+        probe = report["probe_r2"][kind]
+        print(kind, {k: (probe[k]["mean"], probe[k]["se"]) for k in (*PROBE_RUNS, "difference")})
+    return 0
+
+
+def evaluate(
+    spec: EncoderSpec, weights_dir: Path, pictures: Path, probe_seeds: int, command: str
+) -> dict:
+    """The report of the encoder whose files lie in ``weights_dir`` under ``spec``'s names."""
     data = gather(spec.config.image_size)
     report: dict = {
         "encoder": spec.name,
         "commit": git_commit(),
-        "command": shlex.join(
-            ["cortexmt-evaluate-encoder", *(sys.argv[1:] if argv is None else argv)]
-        ),
+        "command": command,
         "reconstruction": reconstruction_report(
-            load_mae(spec.name, args.weights_dir), spec.preprocessing, data, pictures
+            load_mae(spec.name, weights_dir), spec.preprocessing, data, pictures
         ),
     }
+    weights = weights_dir / spec.shipped_weights
     runs = {
         label: run_probe(
-            data, make_encoder(spec.name, weights, pretrained=pretrained), range(args.probe_seeds)
+            data, make_encoder(spec.name, weights, pretrained=pretrained), range(probe_seeds)
         )
-        for label, pretrained in (("pretrained", True), ("random_init", False))
+        for label, pretrained in zip(PROBE_RUNS, (True, False), strict=True)
     }
     report["probe_r2"] = {
         "protocol": f"MLP 256-256 on each feature kind; trains on all but the last "
         f"{PROBE_SELECTION_DEMOS} pretraining demos per task (every {PROBE_TRAIN_STRIDE}th "
         f"frame), keeps the best of {PROBE_EPOCHS} epochs by mean R2 on those "
         f"{PROBE_SELECTION_DEMOS}, tests on the {HELD_OUT_DEMOS} held-out demos (every "
-        f"{EVAL_STRIDE}th frame); seeds 0-{args.probe_seeds - 1}, se over seeds",
-        **{
-            kind: summarise_probe(runs["pretrained"][kind], runs["random_init"][kind])
-            for kind in PROBE_FEATURES
-        },
+        f"{EVAL_STRIDE}th frame); seeds 0-{probe_seeds - 1}, se over seeds",
+        **{kind: summarise_probe(*(runs[r][kind] for r in PROBE_RUNS)) for kind in PROBE_FEATURES},
     }
-    write_atomically(out, lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2) + "\n"))
-    print(json.dumps(report["reconstruction"]["all"]))
-    for kind in PROBE_FEATURES:
-        probe = report["probe_r2"][kind]
-        print(kind, {k: (probe[k]["mean"], probe[k]["se"]) for k in (*runs, "difference")})
-    return 0
+    return report
 
 
 def reconstruction_report(

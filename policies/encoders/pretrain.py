@@ -35,6 +35,7 @@ from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import CATALOGUE
 from cortexmt.policies.encoders import (
     WEIGHTS_DIR,
+    EncoderSpec,
     Preprocessing,
     get_encoder_spec,
     shipped_encoders,
@@ -277,18 +278,19 @@ def plot_loss(log_path: Path, image_path: Path, encoder: str = ENCODER) -> None:
 
 
 def export(
-    trainer: Trainer, pool_size: int, out_dir: Path, command: str, encoder: str = ENCODER
+    trainer: Trainer, pool_size: int, out_dir: Path, command: str, spec: EncoderSpec
 ) -> Path:
+    """The files ``spec`` ships (encoder, decoder, model card), written under ``out_dir``."""
     from safetensors.torch import save_file
 
     model, rows = trainer.model, read_log(trainer.workdir / "log.csv")
-    encoder_path = out_dir / f"{encoder}.safetensors"
-    metadata = {"encoder": encoder, "steps": str(trainer.step), "commit": git_commit()}
+    encoder_path = out_dir / spec.shipped_weights
+    metadata = {"encoder": spec.name, "steps": str(trainer.step), "commit": git_commit()}
     write_atomically(encoder_path, lambda tmp: save_file(model.encoder_state(), tmp, metadata))
-    decoder_path = out_dir / f"{encoder}-decoder.safetensors"
+    decoder_path = out_dir / spec.companion("-decoder.safetensors")
     write_atomically(decoder_path, lambda tmp: save_file(model.decoder_state(), tmp, metadata))
     card = {
-        "encoder": encoder,
+        "encoder": spec.name,
         "architecture": asdict(trainer.mae_config),
         "pretraining": asdict(trainer.config),
         "data": {
@@ -306,7 +308,7 @@ def export(
         "command": command,
     }
     write_atomically(
-        out_dir / f"{encoder}.json",
+        out_dir / spec.companion(".json"),
         lambda tmp: Path(tmp).write_text(json.dumps(card, indent=2) + "\n"),
     )
     return encoder_path
@@ -329,7 +331,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     defaults = PretrainConfig()
-    parser.add_argument("--steps", type=int, default=defaults.steps)
+    parser.add_argument(
+        "--steps", type=int, default=None, help="default: the steps --encoder is registered with"
+    )
     parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
     parser.add_argument("--lr", type=float, default=defaults.lr)
     parser.add_argument("--seed", type=int, default=defaults.seed)
@@ -351,15 +355,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="the name it exports under, and its architecture",
     )
     args = parser.parse_args(argv)
+    spec = get_encoder_spec(args.encoder)
+    registered = spec.pretraining_steps or defaults.steps
+    if args.steps is None:
+        args.steps = registered
     for name in ("steps", "batch_size", "checkpoint_every"):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    if args.export is not None and args.steps != registered:
+        parser.error(
+            f"--encoder {spec.name} is registered as {registered} steps of pretraining, got "
+            f"--steps {args.steps}: its exported weights would say what they are not "
+            "(run without --export, or register an encoder of that length)"
+        )
     if args.threads:
         torch.set_num_threads(args.threads)
     config = PretrainConfig(
         steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed
     )
-    spec = get_encoder_spec(args.encoder)
     workdir = args.workdir or cortexmt_home() / "pretrain" / spec.name
     workdir.mkdir(parents=True, exist_ok=True)
     from cortexmt.datasets import DatasetError
@@ -377,8 +390,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     plot_loss(workdir / "log.csv", workdir / "loss.png", spec.name)
     if args.export is not None:
         command = shlex.join(["cortexmt-pretrain", *(sys.argv[1:] if argv is None else argv)])
-        path = export(trainer, len(pool), args.export, command, spec.name)
-        plot_loss(workdir / "log.csv", args.export / f"{spec.name}-loss.png", spec.name)
+        path = export(trainer, len(pool), args.export, command, spec)
+        plot_loss(workdir / "log.csv", args.export / spec.companion("-loss.png"), spec.name)
         print(f"exported {path}")
     return 0
 
