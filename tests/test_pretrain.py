@@ -311,3 +311,25 @@ def test_evaluate_encoder_reports_reconstruction_and_a_paired_probe(monkeypatch,
     assert (tmp_path / "from-state-pictures" / "reconstruction-dmc.png").exists()
     for part in ("reconstruction", "probe_r2"):
         assert checkpoint[part] == report[part]
+
+
+def test_evaluate_encoder_names_what_is_wrong_with_a_pretraining_state(capsys, tmp_path):
+    from cortexmt.policies.encoders.evaluate import main
+
+    run = trainer(tmp_path / "work", steps=1)
+    run.save()  # the tiny architecture, not the shipped encoder's
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(run.checkpoint_path.read_bytes()[:1000])
+    torch.save({"weights": 1}, tmp_path / "other.pt")
+    expected = {
+        run.checkpoint_path: "does not hold mae-tiny-cortexmt's architecture",
+        truncated: "is not a readable torch file",
+        tmp_path / "other.pt": "expected a cortexmt-pretrain state.pt",
+        tmp_path / "missing.pt": "no file at",
+    }
+    for path, message in expected.items():
+        argv = ["--pretraining-state", str(path), "--out", str(tmp_path / "eval.json")]
+        with pytest.raises(SystemExit):
+            main(argv)
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "eval.json").exists()

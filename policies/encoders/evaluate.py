@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import pickle
 import shlex
 import sys
 import tempfile
@@ -85,10 +86,18 @@ def unpack_pretraining_state(state_path: Path, spec: EncoderSpec, out_dir: Path)
     ships, so a run part-way is measured exactly as a shipped encoder is; returns its step."""
     from safetensors.torch import save_file
 
-    # A local pretraining checkpoint (weights, optimiser, step): tensors and numbers only.
-    state = torch.load(state_path, weights_only=True)
+    try:  # a local pretraining checkpoint (weights, optimiser, step): tensors and numbers only
+        state = torch.load(state_path, weights_only=True)
+    except (RuntimeError, EOFError, pickle.UnpicklingError) as error:
+        raise ValueError(f"{state_path} is not a readable torch file: {error}") from None
+    if not isinstance(state, dict) or not {"model", "step"} <= state.keys():
+        raise ValueError(f"{state_path}: expected a cortexmt-pretrain state.pt (model and step)")
     model = MaskedAutoencoder(MAEConfig(encoder=spec.config))
-    model.load_state_dict(state["model"])
+    try:
+        model.load_state_dict(state["model"])
+    except RuntimeError as error:
+        message = f"{state_path} does not hold {spec.name}'s architecture: {error}"
+        raise ValueError(message) from None
     save_file(model.encoder_state(), out_dir / spec.shipped_weights)
     save_file(model.decoder_state(), out_dir / spec.companion("-decoder.safetensors"))
     return int(state["step"])
@@ -386,7 +395,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = args.out
         pictures = args.pictures or out.with_name(f"{out.stem}-pictures")
         with tempfile.TemporaryDirectory() as unpacked:
-            step = unpack_pretraining_state(args.pretraining_state, spec, Path(unpacked))
+            try:
+                step = unpack_pretraining_state(args.pretraining_state, spec, Path(unpacked))
+            except ValueError as error:
+                parser.error(f"--pretraining-state: {error}")
             report = evaluate(spec, Path(unpacked), pictures, args.probe_seeds, command)
         report["weights"] = {
             "pretraining_state": str(args.pretraining_state),
