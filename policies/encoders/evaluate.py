@@ -328,19 +328,24 @@ def summarise_probe(pretrained: dict, random_init: dict) -> dict:
         tasks = run["per_seed"][0]
         return {t: round(float(np.mean([s[t] for s in run["per_seed"]])), 4) for t in tasks}
 
-    summary = {}
-    for label, run in (("pretrained", pretrained), ("random_init", random_init)):
-        summary[label] = {
-            **mean_and_se(seed_means(run)),
-            "floored": mean_and_se(seed_means(run, floor=0.0)),
-            "per_seed_mean": [round(float(v), 4) for v in seed_means(run)],
+    runs = dict(zip(PROBE_RUNS, (pretrained, random_init), strict=True))
+    raw = {label: seed_means(run) for label, run in runs.items()}
+    floored = {label: seed_means(run, floor=0.0) for label, run in runs.items()}
+    tasks = {label: per_task(run) for label, run in runs.items()}
+    summary = {
+        label: {
+            **mean_and_se(raw[label]),
+            "floored": mean_and_se(floored[label]),
+            "per_seed_mean": [round(float(v), 4) for v in raw[label]],
             "selected_epochs": run["selected_epochs"],
-            "per_task": per_task(run),
+            "per_task": tasks[label],
         }
-    ours, theirs = per_task(pretrained), per_task(random_init)
+        for label, run in runs.items()
+    }
+    ours, theirs = (tasks[label] for label in PROBE_RUNS)
     summary["difference"] = {
-        **mean_and_se(seed_means(pretrained) - seed_means(random_init)),
-        "floored": mean_and_se(seed_means(pretrained, 0.0) - seed_means(random_init, 0.0)),
+        **mean_and_se(raw["pretrained"] - raw["random_init"]),
+        "floored": mean_and_se(floored["pretrained"] - floored["random_init"]),
         "tasks_higher": sum(ours[t] > theirs[t] for t in ours),
         "tasks": len(ours),
     }
