@@ -185,6 +185,34 @@ def test_chunks_never_cross_an_episode(data):
         assert (np.diff(index, axis=1) == 1).all()
 
 
+@pytest.mark.parametrize(
+    ("weighting", "expected"),
+    [("length", None), ("uniform", [0.5, 0.5]), ("sqrt", [1 / 3, 2 / 3])],
+)
+def test_task_weighting_sets_how_often_each_task_is_drawn(weighting, expected):
+    from cortexmt.policies.adapters.training import ChunkSampler
+
+    # Task 0 has 10 samples, task 1 has 40 (one episode each): sqrt weights them 1 : 2.
+    windows = np.concatenate(
+        [np.repeat(np.arange(10)[:, None], 3, 1), 10 + np.repeat(np.arange(40)[:, None], 3, 1)]
+    )
+    windows[0], windows[10] = 0, 10  # the first step repeats its frame: an episode starts
+    task_ids = np.repeat([0, 1], [10, 40])
+    sampler = ChunkSampler(windows, 1, task_ids, weighting)
+    if expected is None:
+        assert sampler.probabilities is None
+        return
+    share = [sampler.probabilities[task_ids[sampler.starts] == t].sum() for t in (0, 1)]
+    assert share == pytest.approx(expected)
+    drawn = task_ids[sampler.batch(20_000, np.random.default_rng(0))]
+    assert np.mean(drawn == 0) == pytest.approx(expected[0], abs=0.02)
+
+
+def test_an_unknown_task_weighting_is_refused():
+    with pytest.raises(ValueError, match="task_weighting must be one of"):
+        config(task_weighting="inverse")
+
+
 def test_resume_ends_where_an_uninterrupted_run_ends(data, small_encoder, tmp_path):
     from cortexmt.policies.adapters.training import Trainer
 

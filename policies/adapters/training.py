@@ -30,11 +30,12 @@ from cortexmt.catalogue import CATALOGUE
 from cortexmt.policies.adapters.checkpoint import load_policy, save_policy
 from cortexmt.policies.adapters.configuration_adapters import PRESETS, preset
 from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, imitation_step
-from cortexmt.policies.encoders import EncoderOutput, make_encoder
+from cortexmt.policies.encoders import EncoderOutput, make_encoder, shipped_encoders
 from cortexmt.provenance import cortexmt_home, git_commit
 
 #: The work folder's resume file (optimiser, epoch, configuration); its presence means a run.
 STATE_FILE = "state.safetensors"
+TASK_WEIGHTINGS = ("length", "sqrt", "uniform")
 
 
 @dataclass(frozen=True)
@@ -61,8 +62,17 @@ class TrainConfig:
     #: A checkpoint of the same configuration to start from (a fresh optimiser), e.g. to
     #: train the middle adapters of a warmed-up run at another rate without its warm-up.
     init_from: str | None = None
+    #: The frozen encoder, when not the preset's own (e.g. ``mae-tiny-cortexmt-10k``).
+    encoder: str | None = None
+    #: How often each task is drawn: ``length`` (in proportion to its samples), ``sqrt``
+    #: (to the square root of that count) or ``uniform`` (every task equally often).
+    task_weighting: str = "length"
 
     def __post_init__(self) -> None:
+        if self.task_weighting not in TASK_WEIGHTINGS:
+            raise ValueError(
+                f"task_weighting must be one of {TASK_WEIGHTINGS}, got {self.task_weighting!r}"
+            )
         if self.batch_size % self.chunk:
             raise ValueError(
                 f"batch_size must be a multiple of chunk, got {self.batch_size} and {self.chunk}"
@@ -75,9 +85,17 @@ class TrainConfig:
 
 
 class ChunkSampler:
-    """Batches of ``chunk`` consecutive samples of one episode, from random starts."""
+    """Batches of ``chunk`` consecutive samples of one episode, from random starts; with
+    ``task_ids`` and a ``weighting`` other than ``length``, a start's task is drawn with
+    that weight and the start uniformly within its task."""
 
-    def __init__(self, windows: np.ndarray, chunk: int) -> None:
+    def __init__(
+        self,
+        windows: np.ndarray,
+        chunk: int,
+        task_ids: np.ndarray | None = None,
+        weighting: str = "length",
+    ) -> None:
         first_step = windows[:, 0] == windows[:, -1]  # t = 0 repeats its first frame
         episode = np.cumsum(first_step)
         last = np.arange(len(windows)) + chunk - 1
@@ -87,10 +105,21 @@ class ChunkSampler:
         self.chunk = chunk
         if len(self.starts) == 0:
             raise ValueError(f"no episode is {chunk} steps long")
+        self.probabilities = None  # ``length``: every start equally likely
+        if weighting != "length":
+            self.probabilities = start_probabilities(task_ids[self.starts], weighting)
 
     def batch(self, batch_size: int, generator: np.random.Generator) -> np.ndarray:
-        starts = generator.choice(self.starts, size=batch_size // self.chunk)
+        starts = generator.choice(self.starts, size=batch_size // self.chunk, p=self.probabilities)
         return (starts[:, None] + np.arange(self.chunk)[None, :]).reshape(-1)
+
+
+def start_probabilities(task_of_start: np.ndarray, weighting: str) -> np.ndarray:
+    """Each start's probability when tasks are weighted ``sqrt`` or ``uniform``."""
+    counts = np.bincount(task_of_start).astype(float)
+    task_weight = np.sqrt(counts) if weighting == "sqrt" else (counts > 0).astype(float)
+    probabilities = task_weight[task_of_start] / counts[task_of_start]
+    return probabilities / probabilities.sum()
 
 
 def embedding_rows(tasks: Sequence[str]) -> np.ndarray:
@@ -157,7 +186,7 @@ def stacked_forward(policy: AdaptersPolicy, data, index: np.ndarray, rows: np.nd
 
 
 def build_policy(config: TrainConfig, encoder=None) -> AdaptersPolicy:
-    model_config = preset(config.preset)
+    model_config = preset(config.preset, **({"encoder": config.encoder} if config.encoder else {}))
     torch.manual_seed(config.seed)
     encoder = encoder or make_encoder(model_config.encoder)
     return AdaptersPolicy(model_config, encoder)
@@ -174,7 +203,9 @@ class Trainer:
         self.optimizer = torch.optim.Adam(
             [p for p in self.policy.parameters() if p.requires_grad], lr=config.lr
         )
-        self.sampler = ChunkSampler(data.windows, config.chunk)
+        self.sampler = ChunkSampler(
+            data.windows, config.chunk, data.task_ids, config.task_weighting
+        )
         self.epoch = 0
         self._cache: EncoderOutput | None = None
         middle = self.policy.middle
@@ -237,10 +268,11 @@ class Trainer:
         if not self.state_path().exists():
             return False
         epoch, saved = saved_run(self.state_path())
+        defaults = asdict(TrainConfig())  # runs saved before a field existed had its default
         changed = sorted(
             k
             for k, v in asdict(self.config).items()
-            if k != "epochs" and _json(v) != _json(saved.get(k))
+            if k != "epochs" and _json(v) != _json(saved.get(k, defaults[k]))
         )
         if changed:
             raise SystemExit(
@@ -528,6 +560,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     parser.add_argument("--lr", type=float, default=defaults.lr)
     parser.add_argument("--steps-per-epoch", type=int, default=None)
+    parser.add_argument(
+        "--encoder",
+        default=None,
+        choices=shipped_encoders(),
+        help="a shipped frozen encoder instead of the preset's",
+    )
+    parser.add_argument(
+        "--task-weighting", default=defaults.task_weighting, choices=TASK_WEIGHTINGS
+    )
     parser.add_argument("--workdir", type=Path, default=None)
     parser.add_argument(
         "--init-from", default=None, help="start from this checkpoint of the same preset"
@@ -556,6 +597,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             steps_per_epoch=args.steps_per_epoch,
             warmup_epochs=args.warmup_epochs,
             init_from=args.init_from,
+            encoder=args.encoder,
+            task_weighting=args.task_weighting,
         )
     except ValueError as error:
         parser.error(str(error))
