@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 export MUJOCO_GL ?= osmesa
 export PYOPENGL_PLATFORM ?= osmesa
 
-.PHONY: venv system-deps demo test lint bench clean
+.PHONY: venv system-deps demo test test-fast lint bench clean
 
 system-deps:
 	@if ! ldconfig -p | grep -q libOSMesa; then \
@@ -38,6 +38,11 @@ test: venv
 	$(BIN)/cortexmt-leaderboard validate
 	$(BIN)/cortexmt-leaderboard render --check
 	$(BIN)/pytest -q
+
+# While working: everything but the end-to-end checks marked slow (CI runs `make test`).
+test-fast: venv
+	$(BIN)/ruff check cortexmt envs policies tests benchmarks
+	$(BIN)/pytest -q -m "not slow"
 
 bench: venv
 	$(BIN)/python benchmarks/env_step.py

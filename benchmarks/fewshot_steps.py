@@ -22,11 +22,11 @@ import torch
 
 from cortexmt.catalogue import CATALOGUE
 from cortexmt.datasets import DemoWindows, load_episodes
+from cortexmt.policies.adapters.adaptation import SearchConfig, search_embedding
 from cortexmt.policies.adapters.agent import DEFAULT_CHECKPOINT
-from cortexmt.policies.adapters.checkpoint import load_agent_checkpoint
-from cortexmt.policies.adapters.fewshot import SearchConfig, search_embedding
-from cortexmt.policies.adapters.modeling_adapters import masked_mse
-from cortexmt.policies.adapters.training import forward_distinct_frames
+from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+from cortexmt.policies.imitation.objective import masked_mse
+from cortexmt.policies.imitation.policy_files import load_agent_checkpoint
 from cortexmt.provenance import git_commit
 
 
@@ -36,7 +36,7 @@ def held_out_loss(policy, data, index: np.ndarray, embedding: torch.Tensor, batc
     total, weight = 0.0, 0.0
     for start in range(0, len(index), batch):
         part = index[start : start + batch]
-        predicted = forward_distinct_frames(policy, data, part, embedding.expand(len(part), -1))
+        predicted = policy.act_on_samples(data, part, embedding.expand(len(part), -1))
         mask = torch.from_numpy(data.action_masks[part])
         loss = masked_mse(predicted, torch.from_numpy(data.actions[part]), mask)
         total += loss.item() * mask.sum().item()
@@ -84,7 +84,7 @@ def main() -> int:
     if args.steps % args.every:
         parser.error(f"--steps must be a multiple of --every, got {args.steps} and {args.every}")
     torch.manual_seed(0)
-    path, policy, _ = load_agent_checkpoint(args.checkpoint, DEFAULT_CHECKPOINT, "adapters")
+    path, policy, _ = load_agent_checkpoint(args.checkpoint, DEFAULT_CHECKPOINT, AdaptersPolicy)
     tasks = [spec.name for spec in CATALOGUE.resolve(args.tasks.split(","))]
     rows, per_step = {}, []
     for task in tasks:

@@ -14,27 +14,35 @@ from __future__ import annotations
 
 import argparse
 import os
-import resource
 import sys
 import time
 
 import numpy as np
 import torch
 
-from cortexmt.catalogue import CATALOGUE
+from cortexmt.catalogue import known_task_names
 from cortexmt.datasets import DemoWindows
-from cortexmt.policies.adapters.modeling_adapters import imitation_step
-from cortexmt.policies.adapters.training import (
-    ChunkSampler,
-    TrainConfig,
-    build_policy,
-    embedding_rows,
-    encode_frames_once,
-    shared_forward,
-    stacked_forward,
-)
+from cortexmt.policies.adapters.configuration_adapters import AdaptersTrainConfig
+from cortexmt.policies.adapters.training_adapters import build_policy, embedding_rows
 from cortexmt.policies.encoders import make_encoder
+from cortexmt.policies.imitation.batches import ChunkSampler
+from cortexmt.policies.imitation.features import encode_frames_once
+from cortexmt.policies.imitation.objective import imitation_step
 from cortexmt.provenance import git_commit
+from cortexmt.runfolder import peak_rss_gb
+
+
+def shared_forward(policy, data, index, rows, cache=None):
+    """Training's forward: each distinct frame of the batch encoded once (or read from cache)."""
+    e = policy.task_embedding(torch.from_numpy(rows[data.task_positions[index]]))
+    return policy.act_on_samples(data, index, e, cache)
+
+
+def stacked_forward(policy, data, index, rows):
+    """The same actions encoding three frames per sample (the baseline frame sharing beats)."""
+    frames = torch.from_numpy(data.frames[data.windows[index]])
+    e = policy.task_embedding(torch.from_numpy(rows[data.task_positions[index]]))
+    return policy(frames, torch.from_numpy(data.proprio[index]).float(), e)
 
 
 def synthetic_demos(tasks, episodes=2, steps=200, size=96):
@@ -80,8 +88,8 @@ def main() -> None:
     parser.add_argument("--chunk", type=int, default=16)
     parser.add_argument("--steps", type=int, default=6)
     args = parser.parse_args()
-    tasks = tuple(s.name for s in CATALOGUE.select("known"))
-    config = TrainConfig(tasks=tasks, batch_size=args.batch, chunk=args.chunk)
+    tasks = known_task_names()
+    config = AdaptersTrainConfig(tasks=tasks, batch_size=args.batch, chunk=args.chunk)
     data = DemoWindows.from_episodes(synthetic_demos(tasks))
     rows = embedding_rows(tasks)
     sampler = ChunkSampler(data.windows, args.chunk)
@@ -105,7 +113,7 @@ def main() -> None:
     shared, stacked, cached = interleaved_samples_per_second(
         policy, data, (shared_forward, stacked_forward, cached_forward), batches, rows
     )
-    peak_gb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    peak_gb = peak_rss_gb()
     print("| forward | samples/s |\n|---|---|")
     print(f"| shared frames | {shared:.1f} |\n| 3 frames per sample | {stacked:.1f} |")
     print(f"| cached encoder outputs (warm-up) | {cached:.1f} |")

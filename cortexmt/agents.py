@@ -36,7 +36,7 @@ class TaskInfo:
     @classmethod
     def of(cls, task: str) -> TaskInfo:
         spec = CATALOGUE.get(task)
-        index = CATALOGUE.index(spec.name) if spec.split == "known" else None
+        index = CATALOGUE.index(spec.name) if spec.setting == "known" else None
         return cls(spec, index)
 
     @property
@@ -80,13 +80,14 @@ class Agent(ABC):
         """Few-shot setting: adapt to the unseen ``task`` from its demonstrations.
 
         ``demonstrations`` is a :class:`~cortexmt.datasets.DemoWindows` of that task alone.
-        Returns the adaptation as named arrays; the harness saves them with the results and
-        hands them to :meth:`set_adaptation` in every process that plays the task.
+        Returns the adaptation as named arrays and changes nothing in the agent: the harness
+        saves them with the results (once) and hands them to :meth:`set_adaptation` (once
+        per task in every process that plays the task).
         """
         raise NotImplementedError(f"{type(self).__name__} cannot adapt to new tasks")
 
     def set_adaptation(self, task: TaskInfo, state: dict[str, np.ndarray]) -> None:
-        """Restores what :meth:`adapt` returned for ``task``."""
+        """Takes on what :meth:`adapt` returned for ``task``."""
         raise NotImplementedError(f"{type(self).__name__} cannot adapt to new tasks")
 
     def config(self) -> dict[str, Any]:

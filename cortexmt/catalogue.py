@@ -21,9 +21,9 @@ FRAME_STACK = 3
 DEFAULT_IMAGE_SIZE = 96
 
 Benchmark = Literal["adroit", "dmc", "metaworld"]
-Split = Literal["known", "unknown"]
+Setting = Literal["known", "unknown"]
 BENCHMARKS: tuple[Benchmark, ...] = ("adroit", "dmc", "metaworld")
-SPLITS: tuple[Split, ...] = ("known", "unknown")
+SETTINGS: tuple[Setting, ...] = ("known", "unknown")
 
 
 @dataclass(frozen=True)
@@ -108,7 +108,7 @@ class TaskSpec:
 
     name: str
     benchmark: Benchmark
-    split: Split
+    setting: Setting
     #: The simulator's own name for the task (MetaWorld env name, ``domain/task``, gym id).
     native_task: str
     action_dim: int
@@ -126,8 +126,8 @@ class TaskSpec:
     def __post_init__(self) -> None:
         if self.benchmark not in BENCHMARKS:
             raise ValueError(f"benchmark must be one of {BENCHMARKS}, got {self.benchmark!r}")
-        if self.split not in SPLITS:
-            raise ValueError(f"split must be one of {SPLITS}, got {self.split!r}")
+        if self.setting not in SETTINGS:
+            raise ValueError(f"setting must be one of {SETTINGS}, got {self.setting!r}")
         if not 0 < self.action_dim <= ACTION_SIZE:
             raise ValueError(f"action_dim must be in 1..{ACTION_SIZE}, got {self.action_dim}")
         if not 0 <= self.proprio_dim <= PROPRIO_SIZE:
@@ -141,7 +141,7 @@ class TaskSpec:
 
     @property
     def tags(self) -> frozenset[str]:
-        return frozenset({self.benchmark, self.split}) | self.extra_tags
+        return frozenset({self.benchmark, self.setting}) | self.extra_tags
 
     @property
     def action_mask(self) -> tuple[bool, ...]:
@@ -223,7 +223,7 @@ for _task, _action_dim, _horizon, _min_steps in (("pen", 24, 100, 20), ("relocat
         TaskSpec(
             name=f"adroit-{_task}",
             benchmark="adroit",
-            split="known",
+            setting="known",
             native_task=f"AdroitHand{_task.capitalize()}-v1",
             action_dim=_action_dim,
             proprio_dim=_action_dim,  # hand qpos[:24] / qpos[:30], as CortexBench
@@ -245,7 +245,7 @@ for _domain, _task, _action_dim in (
         TaskSpec(
             name=f"dmc-{_domain}-{_task}",
             benchmark="dmc",
-            split="known",
+            setting="known",
             native_task=f"{_domain}/{_task}",
             action_dim=_action_dim,
             proprio_dim=0,
@@ -257,7 +257,7 @@ for _domain, _task, _action_dim in (
         )
     )
 
-for _split, _tasks in (
+for _setting, _tasks in (
     ("known", ("assembly", "bin-picking", "button-press-topdown", "drawer-open", "hammer")),
     (
         "unknown",
@@ -285,7 +285,7 @@ for _split, _tasks in (
             TaskSpec(
                 name=f"metaworld-{_task}",
                 benchmark="metaworld",
-                split=_split,
+                setting=_setting,
                 native_task=f"{_task}-v3",
                 action_dim=4,
                 proprio_dim=4,  # hand xyz + gripper opening: obs[:4]
@@ -303,3 +303,8 @@ def get_task(name_or_id: str) -> TaskSpec:
 
 def select_tasks(*tags: str) -> list[TaskSpec]:
     return CATALOGUE.select(*tags)
+
+
+def known_task_names() -> tuple[str, ...]:
+    """The 12 known tasks' names, in catalogue order (the order of the task embeddings)."""
+    return tuple(spec.name for spec in CATALOGUE.select("known"))

@@ -16,7 +16,8 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from multiprocessing import get_context
 from pathlib import Path
@@ -28,6 +29,7 @@ from cortexmt import fewshot
 from cortexmt.agents import Agent, TaskInfo, load_agent
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, DEFAULT_IMAGE_SIZE
+from cortexmt.journal import Journal
 from cortexmt.metrics import aggregates, episode_score
 from cortexmt.provenance import git_commit
 
@@ -56,6 +58,10 @@ class EvalConfig:
     fewshot_demos: int = 0
     #: The agent's adaptation method in the few-shot setting (e.g. ``te-search``).
     adapt: str = "te-search"
+    #: Math-library threads of each process that plays episodes. ``None``: the cores shared
+    #: among the workers. Floating-point sums depend on the thread count, so a torch agent's
+    #: episodes are bit-identical across ``workers`` only at one fixed ``threads``.
+    threads: int | None = None
     command: str = ""
 
     def __post_init__(self) -> None:
@@ -69,6 +75,8 @@ class EvalConfig:
             raise ValueError(f"fewshot_demos must be >= 0, got {self.fewshot_demos}")
         if self.workers < 1 or self.batch_size < 1:
             raise ValueError("workers and batch_size must be >= 1")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"threads must be >= 1, got {self.threads}")
         for task in self.tasks:
             CATALOGUE.get(task)
 
@@ -94,7 +102,12 @@ class EvalConfig:
             shared["agent_options"] = dict(self.agent_options)
         if self.fewshot_demos:
             shared["fewshot"] = {"demos": self.fewshot_demos, "adapt": self.adapt}
+        if self.threads is not None:
+            shared["threads"] = self.threads
         return {**shared, "commit": git_commit()}
+
+    def threads_per_process(self) -> int:
+        return self.threads or max(1, (os.cpu_count() or 1) // self.workers)
 
 
 # --- one batch, in whichever process runs it ------------------------------------------
@@ -199,44 +212,6 @@ def _write_video(path: Path, frames: list[np.ndarray], env) -> None:
 # --- the run --------------------------------------------------------------------------
 
 
-@dataclass
-class Journal:
-    """Finished batches, one JSON line each, so that an interrupted run loses nothing."""
-
-    path: Path
-    fingerprint: dict[str, Any]
-    done: dict[tuple[str, tuple[int, ...]], list[dict]] = field(default_factory=dict)
-
-    def open(self) -> Journal:
-        if self.path.exists():
-            lines = self.path.read_text().splitlines()
-            header = json.loads(lines[0]) if lines else {}
-            if header.get("fingerprint") != self.fingerprint:
-                raise EvaluationError(
-                    f"{self.path} belongs to a different run ({header.get('fingerprint')}); "
-                    "delete it or choose another --out"
-                )
-            for line in lines[1:]:
-                try:
-                    entry = json.loads(line)
-                except json.JSONDecodeError:
-                    break  # a line cut by the interruption: that batch runs again
-                self.done[(entry["task"], tuple(entry["seeds"]))] = entry["episodes"]
-        else:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.path.write_text(json.dumps({"fingerprint": self.fingerprint}) + "\n")
-        return self
-
-    def add(self, task: str, seeds: tuple[int, ...], episodes: list[dict]) -> None:
-        self.done[(task, seeds)] = episodes
-        with open(self.path, "a") as handle:
-            handle.write(
-                json.dumps({"task": task, "seeds": list(seeds), "episodes": episodes}) + "\n"
-            )
-            handle.flush()
-            os.fsync(handle.fileno())
-
-
 def _run_batches(
     config: EvalConfig, pending, adaptations: dict[str, str]
 ) -> Iterator[tuple[str, tuple[int, ...], list[dict]]]:
@@ -260,17 +235,18 @@ def _run_batches(
         )
         for task, seeds in pending
     ]
+    threads = config.threads_per_process()
     if config.workers == 1:
-        for args in arguments:
-            yield args[2], args[3], run_batch(*args)
+        with _torch_threads(config.threads):
+            for args in arguments:
+                yield args[2], args[3], run_batch(*args)
         return
     # Fresh processes: GL contexts and simulators must not be forked.
-    threads = max(1, (os.cpu_count() or 1) // config.workers)
     with ProcessPoolExecutor(
         config.workers,
         mp_context=get_context("spawn"),
         initializer=share_cores,
-        initargs=(threads,),
+        initargs=(threads, config.threads is not None),
     ) as pool:
         futures = {pool.submit(run_batch, *args): args for args in arguments}
         for future in as_completed(futures):
@@ -278,15 +254,33 @@ def _run_batches(
             yield args[2], args[3], future.result()
 
 
-def share_cores(threads: int) -> None:
+@contextmanager
+def _torch_threads(threads: int | None):
+    """In-process batches at ``threads`` torch threads (unchanged when ``None``)."""
+    torch = sys.modules.get("torch") if threads is not None else None
+    if torch is None:
+        yield
+        return
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def share_cores(threads: int, exact: bool = False) -> None:
     """Worker initialiser: each worker's math libraries get its share of the cores.
 
     Left at their default (every core), torch's threads in K workers oversubscribe the
     machine; on 2 cores and 2 workers that made pixel-agent episodes ~10x slower. A value
-    the user set is kept.
+    the user set in the environment is kept, unless ``exact`` (a ``--threads`` asked for).
     """
     for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(name, str(threads))
+        if exact:
+            os.environ[name] = str(threads)
+        else:
+            os.environ.setdefault(name, str(threads))
     torch = sys.modules.get("torch")  # already imported: the variable came too late for it
     if torch is not None:
         torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
@@ -370,6 +364,7 @@ def _results(config: EvalConfig, agent: Agent, batches, wall_time: float) -> dic
             "cpus": os.cpu_count(),
             "python": platform.python_version(),
             "workers": config.workers,
+            "threads_per_worker": config.threads_per_process(),
         },
         "wall_time_s": round(wall_time, 1),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),

@@ -1,16 +1,19 @@
 """The few-shot setting in the harness: adapt once per unseen task, then play its episodes.
 
-Before any episode of an unseen task, the agent adapts from the first ``demos``
-demonstrations of the task's dataset (seeds below the validation and test seeds). What it
-returns is written next to the results (``<out>.adapted/<task>.safetensors``, atomically),
-so a resumed run reuses it, worker processes load it, and the results record it: the
-arrays themselves when small (a task embedding), their digest always, and the time taken.
+The harness owns an adaptation. Before any episode of an unseen task, the agent adapts
+from the first ``demos`` demonstrations of the task's dataset (seeds below the validation
+and test seeds) and returns arrays (made once, :func:`prepare`). They are written next to
+the results (``<out>.adapted/<task>.safetensors``, atomically), so a resumed run reuses
+them, and recorded in the results: the arrays themselves when small (a task embedding),
+their digest always, and the time taken (recorded once). Whichever process plays the task
+hands the file to its agent once (:func:`apply`).
 """
 
 from __future__ import annotations
 
 import hashlib
 import time
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -63,9 +66,7 @@ def prepare(agent: Agent, tasks, count: int, method: str, out: Path) -> dict[str
             }
             arrays = {k: np.ascontiguousarray(v) for k, v in state.items()}
             write_atomically(path, lambda tmp, a=arrays, m=metadata: save_file(a, tmp, m))
-        state = load_file(path)
-        records[task] = record(path, state)
-        agent.set_adaptation(info, state)
+        records[task] = record(path, load_file(path))
     return records
 
 
@@ -86,10 +87,18 @@ def record(path: Path, state: dict[str, np.ndarray]) -> dict[str, Any]:
     return entry
 
 
+#: The adaptation file each live agent holds, by task: a task's is applied once per agent.
+_APPLIED: weakref.WeakKeyDictionary[Agent, dict[str, str]] = weakref.WeakKeyDictionary()
+
+
 def apply(agent: Agent, task: str, path: str | None) -> None:
-    """In a worker: give the agent the saved adaptation of ``task``, if any."""
+    """Gives the agent the saved adaptation of ``task`` (if any) unless it holds it already."""
     if path is None:
+        return
+    applied = _APPLIED.setdefault(agent, {})
+    if applied.get(task) == path:
         return
     from safetensors.numpy import load_file
 
     agent.set_adaptation(TaskInfo.of(task), load_file(path))
+    applied[task] = path

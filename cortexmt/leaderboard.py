@@ -1,4 +1,5 @@
-"""Leaderboard tooling: validate submissions, render the table and the per-task chart.
+"""Leaderboard tooling: check submissions, render the tables (charts: ``leaderboard_charts``),
+compare two runs on the same seeds.
 
 A submission is a results file from ``cortexmt-eval`` placed at
 ``leaderboard/submissions/<agent>/<run>.json``. Validation only reads JSON: nothing in a
@@ -59,7 +60,7 @@ def read_json(path: Path) -> dict[str, Any]:
     return data
 
 
-def validate(path: Path, schema: dict[str, Any], in_board: bool = True) -> Submission:
+def check_submission(path: Path, schema: dict[str, Any], in_board: bool = True) -> Submission:
     """Checks one submission; raises :class:`SubmissionError` on the first broken rule.
     ``in_board=False`` checks a results file that is not (yet) in a leaderboard folder."""
     import jsonschema
@@ -142,9 +143,9 @@ def submissions(root: Path) -> list[Path]:
     return sorted((root / "submissions").glob("*/*.json"))
 
 
-def validate_all(root: Path) -> list[Submission]:
+def check_all_submissions(root: Path) -> list[Submission]:
     schema = read_json(root / "schema.json")
-    return [validate(path, schema) for path in submissions(root)]
+    return [check_submission(path, schema) for path in submissions(root)]
 
 
 # --- rendering ------------------------------------------------------------------------
@@ -317,59 +318,6 @@ def _has_sweep(entries: Iterable[Submission]) -> bool:
     return any(len(points) >= 2 for points in _demo_points(entries).values())
 
 
-def render_demos_chart(entries: Iterable[Submission], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cortexmt.atomic import write_atomically
-
-    figure, axis = plt.subplots(figsize=(5, 3.5))
-    for label, points in _demo_points(entries).items():  # a method at one count: a dot
-        demos, means = zip(*points, strict=True)
-        axis.plot(demos, means, "o-", label=label)
-    axis.set_xscale("log")
-    axis.set_xticks([1, 2, 5, 10, 25], ["1", "2", "5", "10", "25"])
-    axis.set(xlabel="demonstrations per unseen task", ylabel="few-shot mean (0-100)", ylim=(0, 100))
-    axis.legend(fontsize=7)
-    figure.tight_layout()
-    write_atomically(path, lambda temporary: figure.savefig(temporary, dpi=110, format="png"))
-    plt.close(figure)
-
-
-def render_chart(entries: Iterable[Submission], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cortexmt.atomic import write_atomically
-
-    entries = list(entries)
-    names = [s.name for s in CATALOGUE if any(s.name in e.data["tasks"] for e in entries)]
-    figure, axis = plt.subplots(figsize=(max(8, 0.45 * len(names) * max(1, len(entries))), 4))
-    width = 0.8 / max(1, len(entries))
-    for k, entry in enumerate(entries):
-        values = [entry.data["tasks"].get(n, {}).get("mean", np.nan) for n in names]
-        axis.bar(
-            np.arange(len(names)) + k * width,
-            values,
-            width,
-            label=f"{_agent_label(entry)} ({entry.run})",
-        )
-    axis.set_xticks(
-        np.arange(len(names)) + 0.4 - width / 2, names, rotation=70, ha="right", fontsize=7
-    )
-    axis.set_ylabel("score (0-100)")
-    axis.set_ylim(0, 105)
-    if entries:
-        axis.legend(fontsize=7)
-    figure.tight_layout()
-    write_atomically(path, lambda temporary: figure.savefig(temporary, dpi=110, format="png"))
-    plt.close(figure)
-
-
 # --- comparison -----------------------------------------------------------------------
 
 
@@ -428,7 +376,7 @@ def compare(a: Submission, b: Submission) -> str:
 
 def render(root: Path, check: bool = False) -> bool:
     """Regenerates ``README.md`` and the chart; with ``check``, only says if README is stale."""
-    entries = validate_all(root)
+    entries = check_all_submissions(root)
     text = render_readme(entries)
     readme = root / "README.md"
     if check:
@@ -436,6 +384,8 @@ def render(root: Path, check: bool = False) -> bool:
     from cortexmt.atomic import write_atomically
 
     write_atomically(readme, lambda temporary: Path(temporary).write_text(text))
+    from cortexmt.leaderboard_charts import render_chart, render_demos_chart
+
     render_chart(entries, root / "per_task.png")
     if _has_sweep(entries):
         render_demos_chart(entries, root / DEMOS_CHART)

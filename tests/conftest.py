@@ -5,8 +5,11 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 import pytest
+from frozen_agents import SMALL, TASKS, encoders_task, fake_episode
 
 import cortexmt
+from cortexmt.policies import encoders
+from cortexmt.policies.encoders import EncoderSpec, Preprocessing
 
 #: Tests render tiny frames; the benchmark's own default is 96.
 TEST_IMAGE_SIZE = 32
@@ -45,3 +48,25 @@ def random_actions():
         return np.random.default_rng(seed).uniform(-1, 1, (steps, cortexmt.ACTION_SIZE))
 
     return draw
+
+
+@pytest.fixture
+def small_encoder(monkeypatch):
+    """A 2-block ViT on 32 px images, registered as ``small-test`` for the test."""
+    spec = EncoderSpec("small-test", SMALL, Preprocessing(None, 32), "safetensors", None, "test")
+    monkeypatch.setitem(encoders.ENCODERS, spec.name, spec)
+    return encoders.make_encoder("small-test", pretrained=False)
+
+
+@pytest.fixture
+def data(monkeypatch):
+    """DemoWindows over two tasks of two random episodes each (no dataset on disk)."""
+    import cortexmt.datasets as datasets
+
+    episodes = {
+        task: [fake_episode(10 * i + j, 12 + j) for j in range(2)] for i, task in enumerate(TASKS)
+    }
+    monkeypatch.setattr(
+        datasets, "load_episodes", lambda task, size=96, home=None: episodes[encoders_task(task)]
+    )
+    return datasets.DemoWindows(TASKS)

@@ -11,8 +11,9 @@ from cortexmt.policies.adapters.configuration_adapters import (
     AdaptersConfig,
     preset,
 )
-from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, masked_mse
+from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
 from cortexmt.policies.encoders import make_encoder
+from cortexmt.policies.imitation.objective import masked_mse
 
 
 @pytest.fixture(scope="module")

@@ -52,7 +52,7 @@ def test_unknown_tag_and_task_errors_name_the_alternatives():
     "change, message",
     [
         ({"benchmark": "atari"}, "benchmark must be one of"),
-        ({"split": "train"}, "split must be one of"),
+        ({"setting": "train"}, "setting must be one of"),
         ({"action_dim": 31}, "action_dim must be in"),
         ({"proprio_dim": -1}, "proprio_dim must be in"),
         ({"name": "walker-walk"}, "must start with 'dmc-'"),

@@ -12,8 +12,8 @@ def test_lists_every_task(capsys):
     assert "CortexMT/metaworld-assembly-v0" in out and "return / 10" in out
 
 
-def test_filters_by_split_and_benchmark(capsys):
-    main(["--split", "known", "--benchmark", "metaworld"])
+def test_filters_by_setting_and_benchmark(capsys):
+    main(["--setting", "known", "--benchmark", "metaworld"])
     out = capsys.readouterr().out
     assert "5 tasks" in out and "door-open" not in out
 

@@ -2,16 +2,16 @@ import numpy as np
 import pytest
 
 from cortexmt.catalogue import get_task
+from cortexmt.collection import _write_minari, collect
 from cortexmt.datasets import (
     DatasetError,
     DemoWindows,
-    _write_minari,
     check_demo_count,
-    collect,
     content_digest,
     dataset_dir,
     load_episodes,
 )
+from cortexmt.envs.experts import make_expert
 
 TASK = "metaworld-drawer-open"
 
@@ -58,7 +58,8 @@ def test_frames_are_stored_compressed_and_lossless(fake_dataset):
 
 
 def test_standard_minari_reader_opens_it(fake_dataset, monkeypatch):
-    minari = pytest.importorskip("minari")
+    import minari  # a hard dependency: a broken install fails here, it does not skip
+
     home, _ = fake_dataset
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(home / "datasets"))
     dataset = minari.load_dataset(f"cortexmt/{TASK}/expert-8px-v0")
@@ -77,7 +78,7 @@ def test_windows_repeat_the_first_frame_and_share_storage(fake_dataset):
     assert steps[:3] == [[0, 0, 0], [0, 0, 1], [0, 1, 2]]
     assert steps[5:] == [[0, 0, 0], [0, 0, 1], [0, 1, 2]]  # second episode restarts
     sample = windows[4]
-    assert sample["action_mask"].sum() == 4 and sample["task_id"] == 0
+    assert sample["action_mask"].sum() == 4 and sample["task_position"] == 0
     assert windows[np.array([0, 1])]["pixels"].shape == (2, 3, 8, 8, 3)
 
 
@@ -102,15 +103,15 @@ def test_demo_seeds_stay_below_validation_and_test():
 
 def test_unsolved_episodes_are_skipped_for_the_next_seeds(tmp_path, monkeypatch):
     """Seeds 1 and 3 'fail' (no success at the last step): demos are seeds 0, 2, 4."""
-    import cortexmt.datasets as datasets
+    import cortexmt.collection as collection
 
-    def fake_record(spec, seed, image_size):
+    def fake_record(spec, seed, image_size, make_expert):
         episode = fake_episode(seed, steps=4)
         episode["success"] = np.array([False, False, False, False, seed not in (1, 3)])
         return episode
 
-    monkeypatch.setattr(datasets, "record_episode", fake_record)
-    report = collect(TASK, 3, image_size=8, home=tmp_path, progress=False)
+    monkeypatch.setattr(collection, "record_episode", fake_record)
+    report = collect(TASK, 3, make_expert, image_size=8, home=tmp_path, progress=False)
     assert (report.episodes, report.newly_recorded) == (3, 5)
     assert [int(e["seed"]) for e in load_episodes(TASK, 8, tmp_path)] == [0, 2, 4]
     assert report.mean_score == 100.0
@@ -119,12 +120,14 @@ def test_unsolved_episodes_are_skipped_for_the_next_seeds(tmp_path, monkeypatch)
 def test_a_dataset_grows_keeping_its_demos_first(tmp_path, monkeypatch):
     """5 -> 25 demos for the few-shot sweep: the old demos stay the first ones, so runs on
     the first N stay reproducible; episodes that no longer match are refused."""
-    import cortexmt.datasets as datasets
+    import cortexmt.collection as collection
 
-    monkeypatch.setattr(datasets, "record_episode", lambda spec, seed, size: fake_episode(seed, 4))
-    collect(TASK, 2, image_size=8, home=tmp_path, progress=False)
+    monkeypatch.setattr(
+        collection, "record_episode", lambda spec, seed, size, make_expert: fake_episode(seed, 4)
+    )
+    collect(TASK, 2, make_expert, image_size=8, home=tmp_path, progress=False)
     before = load_episodes(TASK, 8, tmp_path)
-    report = collect(TASK, 4, image_size=8, home=tmp_path, progress=False)
+    report = collect(TASK, 4, make_expert, image_size=8, home=tmp_path, progress=False)
     after = load_episodes(TASK, 8, tmp_path)
     assert report.episodes == 4 and [int(e["seed"]) for e in after] == [0, 1, 2, 3]
     assert content_digest(after[:2]) == content_digest(before)
@@ -132,14 +135,14 @@ def test_a_dataset_grows_keeping_its_demos_first(tmp_path, monkeypatch):
         "expert-8px-v0"
     ]  # no scratch or set-aside copy left behind
 
-    def changed(spec, seed, size):
+    def changed(spec, seed, size, make_expert):
         episode = fake_episode(seed, 4)
         episode["actions"] = episode["actions"] + 0.5
         return episode
 
-    monkeypatch.setattr(datasets, "record_episode", changed)
+    monkeypatch.setattr(collection, "record_episode", changed)
     with pytest.raises(DatasetError, match="differ from the 4 it holds"):
-        collect(TASK, 5, image_size=8, home=tmp_path, progress=False)
+        collect(TASK, 5, make_expert, image_size=8, home=tmp_path, progress=False)
     assert content_digest(load_episodes(TASK, 8, tmp_path)) == content_digest(after)
 
 
@@ -147,19 +150,20 @@ def test_a_dataset_grows_keeping_its_demos_first(tmp_path, monkeypatch):
 def test_collection_resumes_and_is_deterministic(tmp_path):
     first, second = tmp_path / "a", tmp_path / "b"
     # An interrupted run: one episode staged, nothing assembled yet.
-    from cortexmt.datasets import _stage_episode, dataset_id
+    from cortexmt.collection import _stage_episode
+    from cortexmt.datasets import dataset_id
 
     staging = first / "staging" / dataset_id(TASK, 16)
-    _stage_episode(TASK, 0, 16, str(staging))
-    report = collect(TASK, 2, image_size=16, home=first, progress=False)
+    _stage_episode(TASK, 0, 16, str(staging), make_expert)
+    report = collect(TASK, 2, make_expert, image_size=16, home=first, progress=False)
     assert (report.episodes, report.newly_recorded) == (2, 1)
     assert not staging.exists()
     assert report.mean_score == 100.0
-    again = collect(TASK, 2, image_size=16, home=first, progress=False)
+    again = collect(TASK, 2, make_expert, image_size=16, home=first, progress=False)
     assert again.newly_recorded == 0
-    collect(TASK, 2, image_size=16, home=second, progress=False, workers=2)
+    collect(TASK, 2, make_expert, image_size=16, home=second, progress=False, workers=2)
     assert content_digest(load_episodes(TASK, 16, first)) == content_digest(
         load_episodes(TASK, 16, second)
     )
     with pytest.raises(DatasetError, match="holds 2 demonstrations, more than 1"):
-        collect(TASK, 1, image_size=16, home=first, progress=False)
+        collect(TASK, 1, make_expert, image_size=16, home=first, progress=False)

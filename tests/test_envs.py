@@ -99,7 +99,9 @@ def test_native_backend_checks_its_own_shape():
 
 @pytest.mark.parametrize("task", ONE_PER_BENCHMARK)
 def test_stable_baselines3_check_env(task):
-    sb3_env_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    # stable-baselines3 comes with the test extra: a broken install fails here, not skips
+    from stable_baselines3.common import env_checker as sb3_env_checker
+
     with pytest.warns(UserWarning) as caught:  # SB3 notes that (3, H, W, 3) is not a CNN image
         sb3_env_checker.check_env(make(task), warn=True)
     assert all("Error" not in str(w.message) for w in caught)

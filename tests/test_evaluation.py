@@ -9,6 +9,7 @@ import pytest
 
 from cortexmt.agents import list_agents, load_agent
 from cortexmt.evaluation import EvalConfig, EvaluationError, evaluate
+from cortexmt.journal import JournalError
 
 TASK = "dmc-reacher-easy"
 
@@ -61,7 +62,7 @@ def test_a_journal_from_another_run_is_refused(tmp_path):
     out.with_name(out.name + ".partial.jsonl").write_text(
         json.dumps({"fingerprint": _config(episodes=2).fingerprint()}) + "\n"
     )
-    with pytest.raises(EvaluationError, match="belongs to a different run"):
+    with pytest.raises(JournalError, match="belongs to a different run"):
         evaluate(_config(), out, progress=False)
 
 
@@ -178,9 +179,10 @@ def test_video_is_written_for_the_first_episode(tmp_path):
 def test_workers_share_the_cores_unless_the_user_chose(monkeypatch):
     import os
 
+    import torch  # a hard dependency: a broken install fails here, it does not skip
+
     from cortexmt.evaluation import share_cores
 
-    torch = pytest.importorskip("torch")
     before = torch.get_num_threads()
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     monkeypatch.delenv("MKL_NUM_THREADS", raising=False)

@@ -2,8 +2,15 @@ import numpy as np
 import pytest
 
 from conftest import make
+from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, get_task, select_tasks
 from cortexmt.envs.experts import make_expert
+from cortexmt.envs.experts.adroit import RelocateExpert
+from cortexmt.envs.experts.adroit_pen import PenExpert
+from cortexmt.envs.experts.dmc import DMCExpert
+from cortexmt.envs.experts.metaworld import MetaWorldExpert
 from cortexmt.envs.experts.mlp import SquashedMLP
+
+DMC_TASKS = [spec.name for spec in select_tasks("dmc", "known")]
 
 
 def test_mlp_round_trip_and_card(tmp_path):
@@ -44,7 +51,7 @@ def _last_step_success(task: str, seeds) -> list[bool]:
         expert.reset()
         done = False
         while not done:
-            action = np.zeros(30)
+            action = np.zeros(ACTION_SIZE)
             action[:4] = expert.act(env.unwrapped)
             _, _, terminated, truncated, info = env.step(action)
             done = terminated or truncated
@@ -59,28 +66,66 @@ def test_metaworld_expert_succeeds_at_the_last_step(task):
     assert all(_last_step_success(task, seeds=range(3)))
 
 
-def test_every_task_has_an_expert_class():
-    from cortexmt.catalogue import CATALOGUE
-
+def test_every_task_has_an_expert_of_its_kind():
+    by_benchmark = {"metaworld": MetaWorldExpert, "dmc": DMCExpert}
+    by_name = {"adroit-pen": PenExpert, "adroit-relocate": RelocateExpert}
     for spec in CATALOGUE:
-        if spec.benchmark != "dmc":  # DMC experts need trained weights, tested below
-            expert = make_expert(spec.name)
-            assert callable(expert.act) and callable(expert.reset)
+        expert = make_expert(spec.env_id)  # env ids are accepted as well as names
+        kind = by_name[spec.name] if spec.benchmark == "adroit" else by_benchmark[spec.benchmark]
+        assert type(expert) is kind, spec.name
+
+
+def test_every_known_dmc_task_ships_an_actor():
+    assert DMC_TASKS == [
+        "dmc-walker-stand",
+        "dmc-walker-walk",
+        "dmc-reacher-easy",
+        "dmc-cheetah-run",
+        "dmc-finger-spin",
+    ]
+
+
+@pytest.mark.parametrize("task", DMC_TASKS)
+def test_shipped_dmc_actor_drives_its_task(task):
+    """Each shipped actor loads, reads its task's state and returns varying, valid actions."""
+    spec = get_task(task)
+    expert = make_expert(task)
+    assert expert.policy.card["task"] == task  # the weights file is this task's actor
+    assert expert.policy.output_size == spec.action_dim
+    env = make(task, pixels=False)
+    env.reset(seed=500)
+    expert.reset()
+    steps, actions = 40, []
+    for _ in range(steps):
+        action = expert.act(env.unwrapped)
+        assert action.shape == (spec.action_dim,)  # the task's native action
+        assert np.all(np.isfinite(action))
+        assert np.all((action >= -1) & (action <= 1))
+        np.testing.assert_array_equal(expert.act(env.unwrapped), action)  # deterministic
+        actions.append(action)
+        padded = np.zeros(ACTION_SIZE)
+        padded[: spec.action_dim] = action
+        env.step(padded)
+    env.close()
+    actions = np.stack(actions)
+    # The actor answers the state: a new action at most steps, and every
+    # component moves (a constant or dead output would not).
+    assert len(np.unique(actions, axis=0)) > steps // 2
+    assert np.all(np.ptp(actions, axis=0) > 0.1)
 
 
 def test_dmc_expert_walks():
     """The shipped walker-walk actor, run with numpy from its safetensors file."""
-    from cortexmt.catalogue import get_task
-    from cortexmt.envs.experts.dmc import DMCExpert, evaluate
+    from cortexmt.envs.experts.dmc import validation_returns
 
     expert = DMCExpert("dmc-walker-walk")
     assert expert.policy.card["task"] == "dmc-walker-walk"
-    returns = evaluate(expert.policy, get_task("dmc-walker-walk"), episodes=2, first_seed=0)
+    returns = validation_returns(
+        expert.policy, get_task("dmc-walker-walk"), episodes=2, first_seed=0
+    )
     assert min(returns) / 10 >= 85
 
 
 def test_dmc_expert_without_weights_says_how_to_train(tmp_path):
-    from cortexmt.envs.experts.dmc import DMCExpert
-
     with pytest.raises(FileNotFoundError, match="cortexmt-train-expert --task dmc-reacher-easy"):
         DMCExpert("dmc-reacher-easy", path=tmp_path / "missing.safetensors")

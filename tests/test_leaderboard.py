@@ -7,8 +7,8 @@ import pytest
 
 from cortexmt.catalogue import CATALOGUE
 from cortexmt.cli.leaderboard import main
-from cortexmt.leaderboard import SubmissionError, render, validate, validate_all
-from cortexmt.metrics import aggregates
+from cortexmt.leaderboard import SubmissionError, check_all_submissions, check_submission, render
+from cortexmt.metrics import aggregates, mean_and_standard_error
 
 SCHEMA = Path(__file__).parents[1] / "leaderboard" / "schema.json"
 
@@ -55,6 +55,68 @@ def results(agent="demo", tags=("known",), episodes=3, privileged=False) -> dict
     }
 
 
+#: Two test episodes per known task, scored by hand so that every aggregate and its
+#: standard error can be worked out on paper (below).
+HAND_SCORES = {
+    "adroit-pen": [100.0, 0.0],
+    "adroit-relocate": [100.0, 100.0],
+    "dmc-walker-stand": [90.0, 30.0],
+    "dmc-walker-walk": [80.0, 80.0],
+    "dmc-reacher-easy": [50.0, 30.0],
+    "dmc-cheetah-run": [30.0, 10.0],
+    "dmc-finger-spin": [20.0, 20.0],
+    "metaworld-assembly": [100.0, 100.0],
+    "metaworld-bin-picking": [100.0, 100.0],
+    "metaworld-button-press-topdown": [0.0, 0.0],
+    "metaworld-drawer-open": [0.0, 0.0],
+    "metaworld-hammer": [0.0, 0.0],
+}
+#: Task means: pen 50, relocate 100; stand 60, walk 80, reacher 40, cheetah 20, finger 20;
+#: assembly 100, bin-picking 100, the other three MetaWorld tasks 0.
+HAND_AGGREGATES = {
+    "adroit": 75.0,  # (50 + 100) / 2
+    "dmc": 44.0,  # (60 + 80 + 40 + 20 + 20) / 5 = 220 / 5
+    "metaworld": 40.0,  # (100 + 100 + 0 + 0 + 0) / 5
+    "benchmarks_avg": 53.0,  # (75 + 44 + 40) / 3 = 159 / 3
+    "tasks_avg": 47.5,  # (50 + 100 + 220 + 200) / 12 = 570 / 12
+}
+#: The standard error of a mean over tasks (cortexmt.metrics): sqrt(sum_t s_t^2 / n_t) / T,
+#: s_t the sample (ddof=1) std of task t's n_t = 2 episodes. For two episodes a, b:
+#: s_t^2 = (a - b)^2 / 2, so s_t^2 / n_t = ((a - b) / 2)^2.
+#:   pen (100 - 0)/2 = 50 -> 2500; stand (90 - 30)/2 = 30 -> 900; reacher 10 -> 100;
+#:   cheetah 10 -> 100; every other task 0.
+#: Tasks avg: sqrt(2500 + 900 + 100 + 100) / 12 = sqrt(3600) / 12 = 60 / 12 = 5.0
+#: Adroit: sqrt(2500) / 2 = 25.0; DMC: sqrt(900 + 100 + 100) / 5 = 33.17 / 5 = 6.63
+#: MetaWorld: 0.0 (every MetaWorld task scored the same on both episodes).
+HAND_TASKS_AVG_ERROR = 5.0
+
+
+def hand_scored(agent="demo", scores=None, aggregates_field=None) -> dict:
+    """A known-tasks results file with the given per-episode scores (two per task) and the
+    given aggregates field (the hand-computed one by default), nothing recomputed by the
+    code under test."""
+    scores = HAND_SCORES if scores is None else scores
+    data = results(agent=agent, episodes=2)
+    for name, (a, b) in scores.items():
+        data["tasks"][name] = {
+            "episodes": [
+                {
+                    "seed": 500 + i,
+                    "score": score,
+                    "return": score * 10,
+                    "success_last": False,
+                    "success_any": False,
+                }
+                for i, score in enumerate((a, b))
+            ],
+            "mean": (a + b) / 2,
+            "std": abs(a - b) / 2,  # np.std (ddof=0) of two values
+            "success_any": 0.0,
+        }
+    data["aggregates"] = dict(HAND_AGGREGATES if aggregates_field is None else aggregates_field)
+    return data
+
+
 @pytest.fixture
 def board(tmp_path):
     root = tmp_path / "leaderboard"
@@ -75,9 +137,23 @@ def schema():
 
 
 def test_a_real_shaped_submission_is_valid(board):
-    path = write(board, results())
-    submission = validate(path, schema())
-    assert submission.run == "run" and submission.data["aggregates"]["tasks_avg"] >= 0
+    path = write(board, hand_scored())
+    submission = check_submission(
+        path, schema()
+    )  # recomputes the aggregates: they are the hand ones
+    assert submission.run == "run"
+    means = {name: (a + b) / 2 for name, (a, b) in HAND_SCORES.items()}
+    computed = aggregates(means)
+    assert list(computed) == list(HAND_AGGREGATES)  # the keys, in results-file order
+    assert computed == pytest.approx(HAND_AGGREGATES, abs=1e-12)
+    mean, error = mean_and_standard_error(HAND_SCORES)
+    assert mean == pytest.approx(47.5, abs=1e-12)
+    assert error == pytest.approx(HAND_TASKS_AVG_ERROR, abs=1e-12)
+    wrong = hand_scored(aggregates_field={**HAND_AGGREGATES, "benchmarks_avg": 47.5})
+    with pytest.raises(SubmissionError, match="benchmarks_avg: 47.5 does not recompute"):
+        check_submission(
+            write(board, wrong), schema()
+        )  # the mean of tasks is not that of benchmarks
 
 
 def _broken(change):
@@ -114,7 +190,7 @@ def _broken(change):
 def test_rejections_name_file_and_field(board, change, message):
     path = write(board, _broken(change))
     with pytest.raises(SubmissionError, match=message) as caught:
-        validate(path, schema())
+        check_submission(path, schema())
     assert str(path) in str(caught.value)
 
 
@@ -133,7 +209,7 @@ def test_nan_malformed_and_duplicate_tasks_are_rejected(board):
     for name, broken in cases.items():
         path = write(board, None, run=name, text=broken)
         with pytest.raises(SubmissionError, match=messages[name]):
-            validate(path, schema())
+            check_submission(path, schema())
 
 
 def test_render_writes_tables_and_detects_a_stale_readme(board):
@@ -150,7 +226,7 @@ def test_render_writes_tables_and_detects_a_stale_readme(board):
     assert render(board, check=True) is True
     write(board, results(agent="late"), agent="late")
     assert main(["render", "--check", "--root", str(board)]) == 1
-    assert len(validate_all(board)) == 3
+    assert len(check_all_submissions(board)) == 3
 
 
 def test_rows_of_one_agent_are_told_apart_by_checkpoint_and_options(board):
@@ -177,33 +253,33 @@ def test_rows_of_one_agent_are_told_apart_by_checkpoint_and_options(board):
 
 
 def test_headline_scores_carry_their_standard_error(board):
-    from cortexmt.metrics import mean_and_standard_error
-
-    data = results(episodes=4)
-    write(board, data)
+    write(board, hand_scored())
     render(board)
-    scores = {n: [e["score"] for e in t["episodes"]] for n, t in data["tasks"].items()}
-    mean, error = mean_and_standard_error(scores)
-    assert error > 0
     row = next(line for line in (board / "README.md").read_text().splitlines() if "[run]" in line)
-    assert f"| **{mean:.1f}** ± {error:.1f} |" in row
+    # Adroit, DMC, MetaWorld, Benchmarks avg, then Tasks avg ± its standard error (above).
+    assert row == (
+        "| demo | [run](submissions/demo/run.json) | test | 2 | 75.0 | 44.0 | 40.0 | 53.0 | "
+        "**47.5** ± 5.0 | 2 CPUs, 1 worker |"
+    )
 
 
 def test_compare_pairs_two_runs_on_their_seeds(board, capsys):
-    a, b = results(episodes=4), results(episodes=4)
-    for task in b["tasks"].values():  # b scores 0 on every episode
-        for episode in task["episodes"]:
-            episode["score"] = 0.0
-        scores = [e["score"] for e in task["episodes"]]
-        task["mean"], task["std"] = float(np.mean(scores)), float(np.std(scores))
-    b["aggregates"] = aggregates({n: t["mean"] for n, t in b["tasks"].items()})
+    a = hand_scored()
+    b = hand_scored(  # b scores 0 on every episode
+        scores={name: (0.0, 0.0) for name in HAND_SCORES},
+        aggregates_field=dict.fromkeys(HAND_AGGREGATES, 0.0),
+    )
     path_a, path_b = write(board, a, run="a"), write(board, b, run="b")
     assert main(["compare", str(path_a), str(path_b), "--root", str(board)]) == 0
     table = capsys.readouterr().out
-    row = next(line for line in table.splitlines() if line.startswith("| Tasks avg |"))
-    tasks_avg = a["aggregates"]["tasks_avg"]
-    assert row.startswith(f"| Tasks avg | {tasks_avg:.1f} ± ")
-    assert f"| 0.0 ± 0.0 | {tasks_avg:.1f} ± " in row  # b has no spread; a - b is a
+    # b has no spread, so a - b is a; the errors are those worked out under HAND_SCORES.
+    for row in (
+        "| Adroit | 75.0 ± 25.0 | 0.0 ± 0.0 | 75.0 ± 25.0 |",
+        "| DMC | 44.0 ± 6.6 | 0.0 ± 0.0 | 44.0 ± 6.6 |",
+        "| MetaWorld | 40.0 ± 0.0 | 0.0 ± 0.0 | 40.0 ± 0.0 |",
+        "| Tasks avg | 47.5 ± 5.0 | 0.0 ± 0.0 | 47.5 ± 5.0 |",
+    ):
+        assert row in table.splitlines()
     assert "few-shot mean" not in table  # neither ran the unseen tasks
     b["split"], b["first_seed"] = "val", 400  # b on validation seeds: nothing to pair
     for task in b["tasks"].values():
@@ -255,7 +331,7 @@ def test_cli_validate_reports_the_broken_file(board, capsys):
 
 def test_committed_leaderboard_is_valid_and_fresh():
     root = Path(__file__).parents[1] / "leaderboard"
-    validate_all(root)
+    check_all_submissions(root)
     assert render(root, check=True), (
         "leaderboard/README.md is stale: run cortexmt-leaderboard render"
     )

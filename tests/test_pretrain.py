@@ -9,18 +9,19 @@ import pytest
 import torch
 
 from cortexmt.policies.encoders import Preprocessing, ViTConfig, build_vit
-from cortexmt.policies.encoders.evaluate import ProbeSet, probe_r2, summarise_probe
 from cortexmt.policies.encoders.mae import MAEConfig, MaskedAutoencoder, sincos_positions
 from cortexmt.policies.encoders.pretrain import (
     HELD_OUT_DEMOS,
+    MAETrainer,
     PretrainConfig,
-    Trainer,
+    PretrainingError,
     learning_rate,
-    read_log,
+    read_losses,
     shift_images,
     split_demos,
     train,
 )
+from cortexmt.policies.encoders.probe import ProbeSet, probe_r2, summarise_probe
 
 TINY = MAEConfig(
     encoder=ViTConfig(image_size=32, patch_size=8, width=32, depth=2, heads=2),
@@ -40,7 +41,7 @@ def pool(n=64, seed=0):
 
 def trainer(tmp_path, steps=6, lr=3e-4):
     config = PretrainConfig(steps=steps, batch_size=8, lr=lr, warmup_steps=2, shift=2)
-    return Trainer(TINY, config, tmp_path, Preprocessing(resize=None, crop=32))
+    return MAETrainer(TINY, config, tmp_path, Preprocessing(resize=None, crop=32))
 
 
 def test_patchify_round_trips_and_masks_hide_three_quarters():
@@ -87,17 +88,17 @@ def test_resume_ends_where_an_uninterrupted_run_ends(tmp_path):
     train(resumed, frames, checkpoint_every=2, progress=False)
     for key, value in straight.model.state_dict().items():
         torch.testing.assert_close(value, resumed.model.state_dict()[key], rtol=0, atol=0)
-    assert [row["step"] for row in read_log(tmp_path / "resumed" / "log.csv")] == [6]
+    assert [row["step"] for row in read_losses(tmp_path / "resumed" / "log.csv")] == [6]
 
 
 def test_resume_refuses_another_configuration(tmp_path):
     run = trainer(tmp_path)
     run.train_step(pool())
     run.save()
-    other = Trainer(
+    other = MAETrainer(
         TINY, PretrainConfig(steps=99, batch_size=8), tmp_path, Preprocessing(resize=None, crop=32)
     )
-    with pytest.raises(SystemExit, match="another configuration"):
+    with pytest.raises(PretrainingError, match="another configuration"):
         other.resume()
 
 
@@ -210,13 +211,14 @@ def test_export_writes_the_files_the_spec_names(tmp_path):
         assert weights.metadata()["encoder"] == "tiny-longer"
         assert set(weights.keys()) == set(build_vit(TINY.encoder).state_dict())
     card = json.loads((tmp_path / "tiny-v2.json").read_text())
+    assert (card["kind"], card["name"]) == ("encoder", "tiny-v2.safetensors")
     assert (card["encoder"], card["steps"]) == ("tiny-longer", 2)
     assert (tmp_path / "tiny-v2-decoder.safetensors").exists()
 
 
 def test_pretrain_refuses_to_export_a_run_of_another_length_than_registered(capsys, tmp_path):
+    from cortexmt.cli.pretrain import main
     from cortexmt.policies.encoders import get_encoder_spec
-    from cortexmt.policies.encoders.pretrain import main
 
     assert get_encoder_spec("mae-tiny-cortexmt-10k").pretraining_steps == 10000
     argv = ["--encoder", "mae-tiny-cortexmt-10k", "--workdir", str(tmp_path), "--export"]
@@ -227,6 +229,7 @@ def test_pretrain_refuses_to_export_a_run_of_another_length_than_registered(caps
 
 
 def test_frame_pool_takes_pretraining_demos_and_noisy_rollouts_once(monkeypatch, tmp_path):
+    import cortexmt.collection as collection
     import cortexmt.datasets as datasets
     from cortexmt.policies.encoders import pretrain
 
@@ -236,12 +239,12 @@ def test_frame_pool_takes_pretraining_demos_and_noisy_rollouts_once(monkeypatch,
     demos = [episode(v) for v in range(HELD_OUT_DEMOS + 2)]
     calls = []
 
-    def fake_record(spec, seed, image_size, action_noise=0.0):
+    def fake_record(spec, seed, image_size, make_expert, action_noise=0.0):
         calls.append((spec.name, seed, action_noise))
         return episode(200)
 
     monkeypatch.setattr(datasets, "load_episodes", lambda task, size, home=None: demos)
-    monkeypatch.setattr(datasets, "record_episode", fake_record)
+    monkeypatch.setattr(collection, "record_episode", fake_record)
     frames = pretrain.task_frames("metaworld-hammer", 4, tmp_path)
     stride = pretrain.FRAME_STRIDE
     per_episode = len(range(0, 7, stride))
@@ -260,8 +263,9 @@ def test_evaluate_encoder_reports_reconstruction_and_a_paired_probe(monkeypatch,
     run's pretraining checkpoint, which must measure exactly as its exported files do."""
     from safetensors.torch import save_file
 
+    from cortexmt.cli import evaluate_encoder as module
     from cortexmt.policies import encoders
-    from cortexmt.policies.encoders import evaluate as module
+    from cortexmt.policies.encoders import probe as probe_module
 
     spec = tiny_spec("tiny-shipped", "tiny-shipped.safetensors")
     monkeypatch.setitem(encoders.ENCODERS, spec.name, spec)
@@ -269,7 +273,7 @@ def test_evaluate_encoder_reports_reconstruction_and_a_paired_probe(monkeypatch,
     train(run, pool(), checkpoint_every=1, progress=False)
     save_file(run.model.encoder_state(), tmp_path / "tiny-shipped.safetensors")
     save_file(run.model.decoder_state(), tmp_path / "tiny-shipped-decoder.safetensors")
-    monkeypatch.setattr(module, "MAEConfig", lambda encoder: TINY)
+    monkeypatch.setattr(probe_module, "MAEConfig", lambda encoder: TINY)
     rng = np.random.default_rng(0)
 
     def part(n):
@@ -277,7 +281,7 @@ def test_evaluate_encoder_reports_reconstruction_and_a_paired_probe(monkeypatch,
 
     tasks = ("dmc-reacher-easy", "metaworld-hammer")
     data = {task: {"fit": part(40), "select": part(12), "test": part(12)} for task in tasks}
-    monkeypatch.setattr(module, "gather", lambda image_size: data)
+    monkeypatch.setattr(probe_module, "gather", lambda image_size: data)
     out = tmp_path / "eval.json"
     argv = ["--encoder", "tiny-shipped", "--weights-dir", str(tmp_path), "--out", str(out)]
     assert module.main([*argv, "--pictures", str(tmp_path / "pictures"), "--probe-seeds", "2"]) == 0
@@ -314,7 +318,7 @@ def test_evaluate_encoder_reports_reconstruction_and_a_paired_probe(monkeypatch,
 
 
 def test_evaluate_encoder_names_what_is_wrong_with_a_pretraining_state(capsys, tmp_path):
-    from cortexmt.policies.encoders.evaluate import main
+    from cortexmt.cli.evaluate_encoder import main
 
     run = trainer(tmp_path / "work", steps=1)
     run.save()  # the tiny architecture, not the shipped encoder's

@@ -71,5 +71,53 @@ def test_centre_crop_and_size_checks():
         check_image_sizes(96, 96.0)
 
 
+#: A red cube (half-size 0.2) 1.3 m in front of a camera with MuJoCo's default 45° fovy,
+#: lit from the camera's side, on the empty (black) background.
+_CUBE_XML = """
+<mujoco>
+  <visual><global offwidth="64" offheight="64"/></visual>
+  <worldbody>
+    <light pos="0 -2 0" dir="0 1 0" diffuse="1 1 1"/>
+    <geom type="box" size="0.2 0.2 0.2" rgba="1 0 0 1"/>
+    <camera name="front" pos="0 -1.5 0" xyaxes="1 0 0 0 0 1"/>
+  </worldbody>
+</mujoco>
+"""
+
+
 def test_mujoco_renders_headless():
+    """A real off-screen render (OSMesa/EGL, no display): the lit cube shows where it should."""
     assert mujoco.__version__ == "3.3.0"  # the pinned renderer defines the images
+    model = mujoco.MjModel.from_xml_string(_CUBE_XML)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    renderer = mujoco.Renderer(model, height=32, width=48)
+    try:
+        renderer.update_scene(data, camera="front")
+        image = renderer.render()
+    finally:
+        renderer.close()
+    assert image.shape == (32, 48, 3) and image.dtype == np.uint8
+    assert image.min() < image.max()  # not a blank or constant buffer
+    for corner in (image[0, 0], image[0, -1], image[-1, 0], image[-1, -1]):
+        np.testing.assert_array_equal(corner, (0, 0, 0))  # background
+    red, green, blue = (int(c) for c in image[16, 24])  # the image centre is on the cube
+    assert red > 150 and green < red / 2 and blue < red / 2
+    # The cube's face spans 2 * 0.2 / (2 * 1.3 * tan(22.5°)) * 32 = 11.9 pixels each way.
+    rows, columns = np.nonzero(image[..., 0] > 100)
+    assert 11 <= np.ptp(rows) + 1 <= 13 and 11 <= np.ptp(columns) + 1 <= 13
+    assert abs(rows.mean() - 15.5) <= 1 and abs(columns.mean() - 23.5) <= 1  # centred
+
+
+def test_env_frames_are_rendered_pictures():
+    """A CortexMT env's pixels are a real picture: they vary across the frame."""
+    env = gym.make(cortexmt.get_task("dmc-reacher-easy").env_id, image_size=32)
+    try:
+        observation, _ = env.reset(seed=0)
+    finally:
+        env.close()
+    pixels = observation["pixels"]
+    assert pixels.shape == (3, 32, 32, 3) and pixels.dtype == np.uint8
+    frame = pixels[-1].reshape(-1, 3)
+    assert np.all(frame.std(axis=0) > 5)  # every channel varies: not a constant frame
+    assert len(np.unique(frame, axis=0)) > 10

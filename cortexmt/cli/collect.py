@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 import time
 from collections.abc import Sequence
 
 from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE
 from cortexmt.cli import add_tasks_argument
-from cortexmt.datasets import DEFAULT_DEMOS, DatasetError, collect
+from cortexmt.collection import collect
+from cortexmt.datasets import DEFAULT_DEMOS, DatasetError
+from cortexmt.envs.experts import make_expert
+from cortexmt.runfolder import recorded_command
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -30,14 +32,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(str(error))
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
-    command = shlex.join(["cortexmt-collect", *(sys.argv[1:] if argv is None else argv)])
+    command = recorded_command("cortexmt-collect", argv)
     print("| task | episodes | new | mean score | collection s | size MiB |")
     print("|---|---|---|---|---|---|")
     for spec in specs:
-        demos = args.demos or DEFAULT_DEMOS[spec.split]
+        demos = args.demos or DEFAULT_DEMOS[spec.setting]
         start = time.perf_counter()
         try:
-            report = collect(spec.name, demos, args.image_size, args.workers, command=command)
+            report = collect(
+                spec.name, demos, make_expert, args.image_size, args.workers, command=command
+            )
         except (DatasetError, ValueError, FileNotFoundError) as error:
             print(f"{spec.name}: {error}", file=sys.stderr)
             return 1

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 from collections.abc import Sequence
 
@@ -11,6 +10,8 @@ from cortexmt.agents import list_agents
 from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE
 from cortexmt.cli import add_tasks_argument
 from cortexmt.evaluation import EvalConfig, EvaluationError, evaluate
+from cortexmt.journal import JournalError
+from cortexmt.runfolder import recorded_command
 
 
 def results_table(results: dict) -> str:
@@ -46,6 +47,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=100, help="episodes per task (default 100)")
     parser.add_argument("--workers", type=int, default=1, help="parallel worker processes")
     parser.add_argument("--batch-size", type=int, default=10, help="episodes per lockstep batch")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="math threads per worker (default: the cores shared among the workers); the "
+        "same --threads gives a torch agent the same episodes whatever --workers",
+    )
     parser.add_argument("--image-size", type=int, default=DEFAULT_IMAGE_SIZE)
     parser.add_argument("--out", help="results JSON (default: results/<agent>-<split>.json)")
     parser.add_argument("--video", metavar="DIR", help="write each task's first episode as mp4")
@@ -82,18 +90,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             agent_options=tuple(options),
             workers=args.workers,
             batch_size=args.batch_size,
+            threads=args.threads,
             image_size=args.image_size,
             video_dir=args.video,
             fewshot_demos=args.fewshot_demos,
             adapt=args.adapt,
-            command=shlex.join(["cortexmt-eval", *(sys.argv[1:] if argv is None else argv)]),
+            command=recorded_command("cortexmt-eval", argv),
         )
     except (KeyError, ValueError) as error:
         parser.error(str(error))
     out = args.out or f"results/{args.agent}-{args.split}.json"
     try:
         results = evaluate(config, out)
-    except (EvaluationError, KeyError, ValueError) as error:
+    except (EvaluationError, JournalError, KeyError, ValueError) as error:
         print(f"cortexmt-eval: {error}", file=sys.stderr)
         return 1
     print(results_table(results))

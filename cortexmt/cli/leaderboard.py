@@ -8,7 +8,14 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from cortexmt.leaderboard import SubmissionError, compare, read_json, render, validate, validate_all
+from cortexmt.leaderboard import (
+    SubmissionError,
+    check_all_submissions,
+    check_submission,
+    compare,
+    read_json,
+    render,
+)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -39,11 +46,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "compare":
             schema = read_json(args.root / "schema.json")
-            a, b = (validate(path, schema, in_board=False) for path in args.runs)
+            a, b = (check_submission(path, schema, in_board=False) for path in args.runs)
             print(compare(a, b))
             return 0
         if args.command == "validate":
-            entries = validate_all(args.root)
+            entries = check_all_submissions(args.root)
             print(f"{len(entries)} submissions valid")
             return 0
         if render(args.root, check=args.check):

@@ -10,9 +10,9 @@ from collections.abc import Sequence
 import numpy as np
 
 from cortexmt.atomic import write_atomically
-from cortexmt.catalogue import BENCHMARKS, CATALOGUE, SPLITS, TaskSpec
+from cortexmt.catalogue import BENCHMARKS, CATALOGUE, SETTINGS, TaskSpec
 
-_COLUMNS = ("id", "benchmark", "split", "action dim", "horizon", "camera", "metric")
+_COLUMNS = ("id", "benchmark", "setting", "action dim", "horizon", "camera", "metric")
 
 
 def task_rows(specs: Sequence[TaskSpec]) -> list[tuple[str, ...]]:
@@ -20,7 +20,7 @@ def task_rows(specs: Sequence[TaskSpec]) -> list[tuple[str, ...]]:
         (
             spec.env_id,
             spec.benchmark,
-            spec.split,
+            spec.setting,
             str(spec.action_dim),
             str(spec.horizon),
             spec.camera.describe(),
@@ -66,7 +66,7 @@ def contact_sheet(specs: Sequence[TaskSpec], size: int, seed: int, columns: int 
         print(f"[{i + 1}/{len(specs)}] rendering {spec.env_id}", file=sys.stderr, flush=True)
         x, y = (i % columns) * size, (i // columns) * (size + label_height)
         sheet.paste(Image.fromarray(first_frame(spec, size, seed)), (x, y))
-        colour = "black" if spec.split == "known" else "firebrick"
+        colour = "black" if spec.setting == "known" else "firebrick"
         label = "\n".join(wrap_label(draw, spec.name, size - 4))
         draw.multiline_text((x + 2, y + size + 1), label, fill=colour, spacing=1)
     return sheet
@@ -90,7 +90,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="cortexmt-tasks", description="List the CortexMT tasks, or render a contact sheet."
     )
-    parser.add_argument("--split", choices=SPLITS, help="only the known or the unknown tasks")
+    parser.add_argument(
+        "--setting",
+        choices=SETTINGS,
+        help="only the known (multi-task) or unknown (few-shot) tasks",
+    )
     parser.add_argument("--benchmark", choices=BENCHMARKS, help="only one benchmark's tasks")
     parser.add_argument(
         "--render", metavar="FILE.png", help="write a contact sheet of first frames"
@@ -103,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.size < 8:
         parser.error(f"--size must be >= 8, got {args.size}")
 
-    tags = [tag for tag in (args.split, args.benchmark) if tag is not None]
+    tags = [tag for tag in (args.setting, args.benchmark) if tag is not None]
     specs = CATALOGUE.select(*tags)
     print(format_table(task_rows(specs)))
     print(f"\n{len(specs)} tasks")

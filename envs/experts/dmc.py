@@ -12,12 +12,7 @@ validation seeds (400+i) and re-exports it each time.
 
 from __future__ import annotations
 
-import argparse
-import csv
-import json
 import os
-import shlex
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -28,10 +23,10 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 
-from cortexmt.catalogue import TaskSpec, get_task, select_tasks
+from cortexmt.catalogue import TaskSpec, get_task
+from cortexmt.envs.dmc import DMCEnv
 from cortexmt.envs.experts.mlp import SquashedMLP
-from cortexmt.provenance import cortexmt_home, git_commit
-from cortexmt.registration import load_backend
+from cortexmt.runfolder import CsvLog, model_card
 
 WEIGHTS = Path(__file__).parent / "weights"
 VALIDATION_SEED = 400
@@ -78,7 +73,7 @@ def make_state_env(spec: TaskSpec) -> gym.Env:
     """The task's own backend (no pixels), its horizon, and state observations."""
     if spec.benchmark != "dmc":
         raise ValueError(f"SAC experts are for DMC tasks, got {spec.name}")
-    return TimeLimit(StateObservation(load_backend(spec)(spec, pixels=False)), spec.horizon)
+    return TimeLimit(StateObservation(DMCEnv(spec, pixels=False)), spec.horizon)
 
 
 class DMCExpert:
@@ -101,7 +96,9 @@ class DMCExpert:
         return self.policy(backend.unwrapped.state())
 
 
-def evaluate(policy: SquashedMLP, spec: TaskSpec, episodes: int, first_seed: int) -> list[float]:
+def validation_returns(
+    policy: SquashedMLP, spec: TaskSpec, episodes: int, first_seed: int
+) -> list[float]:
     """Episode returns of ``policy`` on seeds ``first_seed + i``."""
     env = make_state_env(spec)
     returns = []
@@ -152,7 +149,7 @@ def train(
     run_dir = home / "experts" / spec.name
     run_dir.mkdir(parents=True, exist_ok=True)
     model_path, buffer_path = run_dir / "sac.zip", run_dir / "replay_buffer.pkl"
-    log_path = run_dir / "log.csv"
+    log = CsvLog(run_dir / "log.csv", ("steps", "wall_s", "val_mean_return", "val_score"), "steps")
     env = make_state_env(spec)
     if model_path.exists():
         model = SAC.load(model_path, env=env, device="cpu")
@@ -191,35 +188,31 @@ def train(
                 temporary if temporary.exists() else temporary.with_name(temporary.name + ".zip")
             )
             os.replace(written, path)
-        card = {
-            "task": spec.name,
-            "algorithm": "SAC (stable-baselines3)",
-            "steps": model.num_timesteps,
-            "config": asdict(config),
-            "command": command,
-            "commit": git_commit(),
-            "observation": "dm-control suite observation dict, flattened in its key order",
-        }
+        card = model_card(
+            "expert",
+            exported.name,
+            command,
+            task=spec.name,
+            algorithm="SAC (stable-baselines3)",
+            steps=model.num_timesteps,
+            config=asdict(config),
+            observation="dm-control suite observation dict, flattened in its key order",
+        )
         policy = export_actor(model, spec, card)
-        returns = evaluate(policy, spec, config.eval_episodes, VALIDATION_SEED)
+        returns = validation_returns(policy, spec, config.eval_episodes, VALIDATION_SEED)
         policy.card["validation"] = {
             "seeds": f"{VALIDATION_SEED}..{VALIDATION_SEED + len(returns) - 1}",
             "mean_return": float(np.mean(returns)),
         }
         policy.save(exported)
-        new_log = not log_path.exists()
-        with open(log_path, "a", newline="") as handle:
-            writer = csv.writer(handle)
-            if new_log:
-                writer.writerow(["steps", "wall_s", "val_mean_return", "val_score"])
-            writer.writerow(
-                [
-                    model.num_timesteps,
-                    round(time.time() - started, 1),
-                    round(float(np.mean(returns)), 2),
-                    round(float(np.mean(returns)) / 10, 2),
-                ]
-            )
+        log.add(
+            {
+                "steps": model.num_timesteps,
+                "wall_s": round(time.time() - started, 1),
+                "val_mean_return": round(float(np.mean(returns)), 2),
+                "val_score": round(float(np.mean(returns)) / 10, 2),
+            }
+        )
         print(
             f"{spec.name}: step {model.num_timesteps}, validation score "
             f"{np.mean(returns) / 10:.1f} (return {np.mean(returns):.0f})",
@@ -252,43 +245,3 @@ def train(
         model.learn(remaining, callback=Progress(), reset_num_timesteps=False)
     checkpoint()
     return exported
-
-
-def main(argv: list[str] | None = None) -> int:
-    dmc_tasks = [spec.name for spec in select_tasks("dmc")]
-    parser = argparse.ArgumentParser(
-        prog="cortexmt-train-expert", description=__doc__.splitlines()[0]
-    )
-    parser.add_argument("--task", required=True, choices=dmc_tasks)
-    parser.add_argument("--steps", type=int, help="total environment steps (default: per task)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--checkpoint-every", type=int, default=25_000)
-    parser.add_argument(
-        "--stop-score", type=float, help="stop at this validation score (default: per task)"
-    )
-    parser.add_argument(
-        "--weights-dir",
-        type=Path,
-        default=WEIGHTS,
-        help="where the actor is exported (default: the shipped weights)",
-    )
-    args = parser.parse_args(argv)
-    spec = get_task(args.task)
-    config = SACConfig(
-        total_steps=args.steps or DEFAULT_STEPS[spec.name],
-        seed=args.seed,
-        checkpoint_every=args.checkpoint_every,
-        stop_score=args.stop_score
-        if args.stop_score is not None
-        else DEFAULT_STOP_SCORE[spec.name],
-    )
-    if config.total_steps <= 0 or config.checkpoint_every <= 0:
-        parser.error("--steps and --checkpoint-every must be positive")
-    command = shlex.join(["cortexmt-train-expert", *(sys.argv[1:] if argv is None else argv)])
-    path = train(spec, config, cortexmt_home(), command, args.weights_dir)
-    print(json.dumps(SquashedMLP.load(path).card, indent=1))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

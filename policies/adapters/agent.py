@@ -1,6 +1,7 @@
 """The ``adapters`` agent: the trained policy behind the harness's :class:`Agent` interface.
 
-Each step encodes only the newest frame (:class:`~cortexmt.policies.frame_history.FrameHistory`).
+Each step encodes only the newest frame
+(:class:`~cortexmt.policies.imitation.features.FrameHistory`).
 
 The paper's test-time ablations are an option (``cortexmt-eval --agent-option
 task_embedding=...``): ``learned`` (the task's own row), ``random`` (row (g): a Gaussian
@@ -21,14 +22,15 @@ import torch
 
 from cortexmt.agents import Agent, TaskInfo
 from cortexmt.catalogue import FRAME_STACK
-from cortexmt.policies.adapters.checkpoint import load_agent_checkpoint
-from cortexmt.policies.adapters.fewshot import (
+from cortexmt.policies.adapters.adaptation import (
     FinetuneConfig,
     SearchConfig,
     finetune,
     search_embedding,
 )
-from cortexmt.policies.frame_history import FrameHistory
+from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+from cortexmt.policies.imitation.features import FrameHistory
+from cortexmt.policies.imitation.policy_files import load_agent_checkpoint
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 DEFAULT_CHECKPOINT = WEIGHTS_DIR / "adapters-cpu.safetensors"
@@ -58,7 +60,7 @@ class AdaptersAgent(Agent):
         self.search = SearchConfig(steps=int(search_steps))
         self.finetuning = FinetuneConfig(steps=int(finetune_steps))
         self.path, self.policy, self.metadata = load_agent_checkpoint(
-            checkpoint, DEFAULT_CHECKPOINT, "adapters"
+            checkpoint, DEFAULT_CHECKPOINT, AdaptersPolicy
         )
         #: Embeddings found by few-shot adaptation, by task name.
         self.adapted: dict[str, torch.Tensor] = {}
@@ -100,7 +102,8 @@ class AdaptersAgent(Agent):
 
     def adapt(self, task: TaskInfo, demonstrations, method: str) -> dict[str, np.ndarray]:
         """``te-search``: the task embedding alone is optimised, no weight changes;
-        ``finetune``: adapters and policy too, into a copy kept for this task alone."""
+        ``finetune``: adapters and policy too, in a copy. Returns the adaptation; the agent
+        takes it on only through :meth:`set_adaptation`."""
         if method not in ADAPT_METHODS:
             raise ValueError(f"the adapters agent adapts by {ADAPT_METHODS}, got {method!r}")
         self._load_weights_for(None)
@@ -113,7 +116,6 @@ class AdaptersAgent(Agent):
             )
             state = {"embedding": embedding.numpy()}
             state.update({WEIGHTS_PREFIX + k: v.numpy() for k, v in weights.items()})
-        self.set_adaptation(task, state)
         return state
 
     def set_adaptation(self, task: TaskInfo, state: dict[str, np.ndarray]) -> None:

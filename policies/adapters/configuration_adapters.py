@@ -10,8 +10,11 @@ the harness, not trained configurations.
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
+
+from cortexmt.catalogue import known_task_names
+from cortexmt.policies.imitation.batches import TASK_WEIGHTINGS
 
 #: How an adapter stage is used: absent, present but blind to the task, task-conditioned.
 CONDITIONING = ("none", "nc", "c")
@@ -37,10 +40,10 @@ class AdaptersConfig:
     zero_init_middle: bool = True
 
     def __post_init__(self) -> None:
-        for field in ("middle", "top"):
-            value = getattr(self, field)
+        for stage in ("middle", "top"):
+            value = getattr(self, stage)
             if value not in CONDITIONING:
-                raise ValueError(f"{field} must be one of {CONDITIONING}, got {value!r}")
+                raise ValueError(f"{stage} must be one of {CONDITIONING}, got {value!r}")
         if self.representation not in REPRESENTATIONS:
             raise ValueError(
                 f"representation must be one of {REPRESENTATIONS}, got {self.representation!r}"
@@ -88,3 +91,54 @@ def preset(name: str, **overrides: Any) -> AdaptersConfig:
     if name not in PRESETS:
         raise KeyError(f"unknown preset {name!r}; known: {', '.join(PRESETS)}")
     return AdaptersConfig(**{**PRESETS[name], **overrides})
+
+
+@dataclass(frozen=True)
+class AdaptersTrainConfig:
+    """One behaviour-cloning run of the adapter policy (``cortexmt-train --agent adapters``)."""
+
+    preset: str = "c-middle-c-top"
+    tasks: tuple[str, ...] = field(default_factory=known_task_names)
+    epochs: int = 6
+    batch_size: int = 64
+    #: Consecutive samples per run inside a batch (they share frames).
+    chunk: int = 16
+    lr: float = 3e-4
+    seed: int = 0
+    val_every: int = 2
+    val_episodes: int = 5
+    #: Optimiser steps per epoch; ``None``: one pass over the samples.
+    steps_per_epoch: int | None = None
+    #: First epochs in which the middle adapters stay the identity (zero-initialised and
+    #: not updated): the encoder's outputs are then fixed, so they are computed once and
+    #: those epochs train aggregation, top adapter, policy and embedding on the cache at a
+    #: fraction of a full step's cost. Presets without middle adapters always use the cache.
+    warmup_epochs: int = 0
+    #: A checkpoint of the same configuration to start from (a fresh optimiser), e.g. to
+    #: train the middle adapters of a warmed-up run at another rate without its warm-up.
+    init_from: str | None = None
+    #: The frozen encoder, when not the preset's own (e.g. ``mae-tiny-cortexmt-10k``).
+    encoder: str | None = None
+    #: How often each task is drawn (:data:`TASK_WEIGHTINGS`): ``length`` (in proportion to
+    #: its samples), ``sqrt`` (to the square root of that count) or ``uniform``.
+    task_weighting: str = "length"
+
+    def __post_init__(self) -> None:
+        if self.preset not in PRESETS:
+            raise ValueError(f"unknown preset {self.preset!r}; known: {', '.join(PRESETS)}")
+        if self.task_weighting not in TASK_WEIGHTINGS:
+            raise ValueError(
+                f"task_weighting must be one of {TASK_WEIGHTINGS}, got {self.task_weighting!r}"
+            )
+        for name in ("epochs", "batch_size", "chunk", "val_every", "val_episodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.batch_size % self.chunk:
+            raise ValueError(
+                f"batch_size must be a multiple of chunk, got {self.batch_size} and {self.chunk}"
+            )
+        if self.warmup_epochs < 0:
+            raise ValueError(f"warmup_epochs must be >= 0, got {self.warmup_epochs}")
+
+    def model_config(self) -> AdaptersConfig:
+        return preset(self.preset, **({"encoder": self.encoder} if self.encoder else {}))

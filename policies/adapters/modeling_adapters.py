@@ -1,4 +1,5 @@
-"""The task-conditioned adapter policy (the paper's architecture, see DESIGN.md).
+"""The task-conditioned adapter policy (the paper's architecture; ARCHITECTURE.md and the
+README's reference-agent section).
 
 A frame goes through the frozen ViT with a middle adapter after every block
 (``s <- s + alpha_l([s, e])``), then the aggregation layer psi over the final patch tokens
@@ -7,7 +8,8 @@ A frame goes through the frozen ViT with a middle adapter after every block
 
 Frames are encoded *distinct*: training batches and evaluation histories share frames,
 so :meth:`AdaptersPolicy.represent` takes a flat set of frames, each with its own task
-embedding, and :meth:`AdaptersPolicy.act_from_representations` assembles the windows.
+embedding, and :meth:`AdaptersPolicy.act_from_representations` assembles the windows;
+:meth:`AdaptersPolicy.act_on_samples` does both for samples of a DemoWindows.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from torch import nn
 from cortexmt.catalogue import ACTION_SIZE, FRAME_STACK, PROPRIO_SIZE
 from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
 from cortexmt.policies.encoders import EncoderOutput, FrozenViT
+from cortexmt.policies.imitation.batches import distinct_frames
 
 
 class MiddleAdapter(nn.Module):
@@ -63,6 +66,9 @@ def _with_embedding(x: torch.Tensor, embedding: torch.Tensor | None) -> torch.Te
 
 
 class AdaptersPolicy(nn.Module):
+    checkpoint_kind = "adapters"
+    config_class = AdaptersConfig
+
     def __init__(self, config: AdaptersConfig, encoder: FrozenViT) -> None:
         super().__init__()
         self.config, self.encoder = config, encoder
@@ -143,28 +149,28 @@ class AdaptersPolicy(nn.Module):
         windows = torch.arange(batch * FRAME_STACK).view(batch, FRAME_STACK)
         return self.act_from_representations(reps, windows, proprio, embedding)
 
+    def act_on_samples(
+        self, data, index, embedding: torch.Tensor, cache: EncoderOutput | None = None
+    ) -> torch.Tensor:
+        """Actions for samples ``index`` of ``data`` (a DemoWindows) given each sample's
+        embedding ``(B, d_e)``, encoding each distinct frame of the batch once with the
+        embedding of a sample it belongs to. With ``cache`` (the encoder's output for every
+        frame of ``data``, valid while the middle adapters are the identity) nothing is
+        encoded."""
+        distinct, inverse, owner = distinct_frames(data.windows[index])
+        frame_e = embedding[owner]
+        if cache is None:
+            images = self.encoder.preprocessing(torch.from_numpy(data.frames[distinct]))
+            out = self.encode(images, frame_e)
+        else:
+            rows = torch.from_numpy(distinct)
+            out = EncoderOutput(cls=cache.cls[rows], patches=cache.patches[rows])
+        reps = self.head(out, frame_e)
+        proprio = torch.from_numpy(data.proprio[index]).float()
+        return self.act_from_representations(reps, inverse, proprio, embedding)
+
     def trainable_state_dict(self) -> dict[str, torch.Tensor]:
         """Everything but the frozen encoder, which a checkpoint references by name + hash."""
         return {
             key: value for key, value in self.state_dict().items() if not key.startswith("encoder.")
         }
-
-
-def masked_mse(predicted: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """MSE over each sample's real action dimensions only (padding never contributes)."""
-    mask = mask.to(predicted.dtype)
-    return ((predicted - target) ** 2 * mask).sum() / mask.sum().clamp_min(1.0)
-
-
-def imitation_step(optimiser, predicted: torch.Tensor, data, index) -> float:
-    """One behaviour-cloning step: masked MSE of ``predicted`` against the demonstrated
-    actions of samples ``index`` of ``data`` (a DemoWindows); returns the loss."""
-    loss = masked_mse(
-        predicted,
-        torch.from_numpy(data.actions[index]),
-        torch.from_numpy(data.action_masks[index]),
-    )
-    optimiser.zero_grad()
-    loss.backward()
-    optimiser.step()
-    return loss.item()

@@ -18,13 +18,8 @@ instead of replacing the weights they were trained on).
 
 from __future__ import annotations
 
-import argparse
-import csv
 import json
-import shlex
-import sys
 import time
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -32,16 +27,15 @@ import numpy as np
 import torch
 
 from cortexmt.atomic import write_atomically
-from cortexmt.catalogue import CATALOGUE
+from cortexmt.catalogue import CATALOGUE, known_task_names
 from cortexmt.policies.encoders import (
-    WEIGHTS_DIR,
     EncoderSpec,
     Preprocessing,
     get_encoder_spec,
-    shipped_encoders,
 )
 from cortexmt.policies.encoders.mae import MAEConfig, MaskedAutoencoder
-from cortexmt.provenance import cortexmt_home, git_commit
+from cortexmt.provenance import git_commit
+from cortexmt.runfolder import CsvLog, model_card, write_model_card
 
 #: The encoder the agents use by default, and the one pretraining writes unless told.
 ENCODER = "mae-tiny-cortexmt"
@@ -70,15 +64,11 @@ class PretrainConfig:
 # --- frames ---------------------------------------------------------------------------
 
 
-def known_task_names() -> list[str]:
-    return [spec.name for spec in CATALOGUE.select("known")]
-
-
 def split_demos(task: str, image_size: int, home: Path | None = None):
     """(pretraining demos, held-out demos) of a known task's dataset."""
     from cortexmt.datasets import load_episodes
 
-    if CATALOGUE.get(task).split != "known":
+    if CATALOGUE.get(task).setting != "known":
         raise ValueError(f"pretraining reads known tasks only, got {task}")
     episodes = load_episodes(task, image_size, home)
     if len(episodes) <= HELD_OUT_DEMOS:
@@ -88,7 +78,8 @@ def split_demos(task: str, image_size: int, home: Path | None = None):
 
 def task_frames(task: str, image_size: int, pool_dir: Path, home: Path | None = None):
     """The task's pretraining frames, built once into ``pool_dir/<task>.npz``."""
-    from cortexmt.datasets import record_episode
+    from cortexmt.collection import record_episode
+    from cortexmt.envs.experts import make_expert
 
     path = pool_dir / f"{task}.npz"
     if path.exists():
@@ -98,7 +89,7 @@ def task_frames(task: str, image_size: int, pool_dir: Path, home: Path | None = 
     frames = [episode["frames"][::FRAME_STRIDE] for episode in demos]
     spec = CATALOGUE.get(task)
     for seed in range(NOISY_FIRST_SEED, NOISY_FIRST_SEED + NOISY_ROLLOUTS):
-        rollout = record_episode(spec, seed, image_size, action_noise=ACTION_NOISE)
+        rollout = record_episode(spec, seed, image_size, make_expert, action_noise=ACTION_NOISE)
         frames.append(rollout["frames"][::FRAME_STRIDE])
     pooled = np.concatenate(frames)
     write_atomically(path, lambda tmp: np.savez(tmp, frames=pooled))
@@ -140,7 +131,11 @@ def learning_rate(config: PretrainConfig, step: int) -> float:
     return float(config.lr * 0.5 * (1.0 + np.cos(np.pi * min(1.0, progress))))
 
 
-class Trainer:
+class PretrainingError(RuntimeError):
+    """A work folder holds another run than the one asked for."""
+
+
+class MAETrainer:
     def __init__(
         self,
         mae_config: MAEConfig,
@@ -171,7 +166,7 @@ class Trainer:
         # A local training cache, read back as plain tensors and numbers (no code).
         state = torch.load(self.checkpoint_path, weights_only=True)
         if state["config"] != json.dumps(asdict(self.config), sort_keys=True):
-            raise SystemExit(
+            raise PretrainingError(
                 f"{self.workdir} holds a run with another configuration; pass a new --workdir"
             )
         self.model.load_state_dict(state["model"])
@@ -209,7 +204,9 @@ class Trainer:
         return loss.item()
 
 
-def train(trainer: Trainer, pool: np.ndarray, checkpoint_every: int, progress: bool = True) -> None:
+def train(
+    trainer: MAETrainer, pool: np.ndarray, checkpoint_every: int, progress: bool = True
+) -> None:
     from tqdm import tqdm
 
     log_path = trainer.workdir / "log.csv"
@@ -222,12 +219,13 @@ def train(trainer: Trainer, pool: np.ndarray, checkpoint_every: int, progress: b
         recent.append(trainer.train_step(pool))
         bar.update(1)
         if trainer.step % checkpoint_every == 0 or trainer.step == config.steps:
-            _append_log(
-                log_path,
-                trainer.step,
-                float(np.mean(recent)),
-                learning_rate(config, trainer.step - 1),
-                time.perf_counter() - start,
+            loss_log(log_path).add(
+                {
+                    "step": trainer.step,
+                    "loss": f"{np.mean(recent):.6f}",
+                    "lr": f"{learning_rate(config, trainer.step - 1):.3e}",
+                    "session_seconds": f"{time.perf_counter() - start:.1f}",
+                }
             )
             bar.set_postfix(loss=f"{np.mean(recent):.4f}")
             trainer.save()
@@ -235,22 +233,15 @@ def train(trainer: Trainer, pool: np.ndarray, checkpoint_every: int, progress: b
     bar.close()
 
 
-def _append_log(path: Path, step: int, loss: float, lr: float, seconds: float) -> None:
-    fresh = not path.exists()
-    with open(path, "a", newline="") as stream:
-        writer = csv.writer(stream)
-        if fresh:
-            writer.writerow(["step", "loss", "lr", "session_seconds"])
-        writer.writerow([step, f"{loss:.6f}", f"{lr:.3e}", f"{seconds:.1f}"])
+def loss_log(path: Path) -> CsvLog:
+    """The pretraining log: a row per checkpoint (``session_seconds`` restarts at a resume;
+    a stretch redone after an interruption replaces its rows)."""
+    return CsvLog(path, ("step", "loss", "lr", "session_seconds"), "step")
 
 
-def read_log(path: Path) -> list[dict[str, float]]:
-    """The log, with rows of an interrupted stretch that a resume redid dropped."""
-    rows: dict[int, dict[str, float]] = {}
-    with open(path) as stream:
-        for row in csv.DictReader(stream):
-            rows[int(row["step"])] = {k: float(v) for k, v in row.items()}
-    return [rows[step] for step in sorted(rows)]
+def read_losses(path: Path) -> list[dict[str, float]]:
+    """The log's rows as numbers, in step order."""
+    return [{k: float(v) for k, v in row.items()} for row in loss_log(path).rows()]
 
 
 def plot_loss(log_path: Path, image_path: Path, encoder: str = ENCODER) -> None:
@@ -259,7 +250,7 @@ def plot_loss(log_path: Path, image_path: Path, encoder: str = ENCODER) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = read_log(log_path)
+    rows = read_losses(log_path)
     figure, axis = plt.subplots(figsize=(6, 3.5), dpi=110)
     axis.plot([r["step"] for r in rows], [r["loss"] for r in rows])
     axis.set(
@@ -278,22 +269,25 @@ def plot_loss(log_path: Path, image_path: Path, encoder: str = ENCODER) -> None:
 
 
 def export(
-    trainer: Trainer, pool_size: int, out_dir: Path, command: str, spec: EncoderSpec
+    trainer: MAETrainer, pool_size: int, out_dir: Path, command: str, spec: EncoderSpec
 ) -> Path:
     """The files ``spec`` ships (encoder, decoder, model card), written under ``out_dir``."""
     from safetensors.torch import save_file
 
-    model, rows = trainer.model, read_log(trainer.workdir / "log.csv")
+    model, rows = trainer.model, read_losses(trainer.workdir / "log.csv")
     encoder_path = out_dir / spec.shipped_weights
     metadata = {"encoder": spec.name, "steps": str(trainer.step), "commit": git_commit()}
     write_atomically(encoder_path, lambda tmp: save_file(model.encoder_state(), tmp, metadata))
     decoder_path = out_dir / spec.companion("-decoder.safetensors")
     write_atomically(decoder_path, lambda tmp: save_file(model.decoder_state(), tmp, metadata))
-    card = {
-        "encoder": spec.name,
-        "architecture": asdict(trainer.mae_config),
-        "pretraining": asdict(trainer.config),
-        "data": {
+    card = model_card(
+        "encoder",
+        spec.shipped_weights,
+        command,
+        encoder=spec.name,
+        architecture=asdict(trainer.mae_config),
+        pretraining=asdict(trainer.config),
+        data={
             "tasks": known_task_names(),
             "frames": pool_size,
             "demos": f"every dataset demo but the last {HELD_OUT_DEMOS} per task, every "
@@ -301,16 +295,11 @@ def export(
             "noisy_rollouts": f"{NOISY_ROLLOUTS} per task, seeds {NOISY_FIRST_SEED}+, expert "
             f"action + N(0, {ACTION_NOISE}), every {FRAME_STRIDE}nd frame",
         },
-        "steps": trainer.step,
-        "final_loss": rows[-1]["loss"],
-        "wall_seconds": round(sum(r["session_seconds"] for r in _session_ends(rows)), 1),
-        "commit": git_commit(),
-        "command": command,
-    }
-    write_atomically(
-        out_dir / spec.companion(".json"),
-        lambda tmp: Path(tmp).write_text(json.dumps(card, indent=2) + "\n"),
+        steps=trainer.step,
+        final_loss=rows[-1]["loss"],
+        wall_seconds=round(sum(r["session_seconds"] for r in _session_ends(rows)), 1),
     )
+    write_model_card(out_dir / spec.companion(".json"), card)
     return encoder_path
 
 
@@ -322,79 +311,3 @@ def _session_ends(rows: list[dict[str, float]]) -> list[dict[str, float]]:
         if following["session_seconds"] < row["session_seconds"]
     ]
     return ends + rows[-1:]
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="cortexmt-pretrain",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    defaults = PretrainConfig()
-    parser.add_argument(
-        "--steps", type=int, default=None, help="default: the steps --encoder is registered with"
-    )
-    parser.add_argument("--batch-size", type=int, default=defaults.batch_size)
-    parser.add_argument("--lr", type=float, default=defaults.lr)
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--checkpoint-every", type=int, default=100)
-    parser.add_argument("--workdir", type=Path, default=None)
-    parser.add_argument(
-        "--export",
-        type=Path,
-        nargs="?",
-        const=WEIGHTS_DIR,
-        default=None,
-        help=f"write the weights and model card there (default {WEIGHTS_DIR})",
-    )
-    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
-    parser.add_argument(
-        "--encoder",
-        default=ENCODER,
-        choices=shipped_encoders(),
-        help="the name it exports under, and its architecture",
-    )
-    args = parser.parse_args(argv)
-    spec = get_encoder_spec(args.encoder)
-    registered = spec.pretraining_steps or defaults.steps
-    if args.steps is None:
-        args.steps = registered
-    for name in ("steps", "batch_size", "checkpoint_every"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
-    if args.export is not None and args.steps != registered:
-        parser.error(
-            f"--encoder {spec.name} is registered as {registered} steps of pretraining, got "
-            f"--steps {args.steps}: its exported weights would say what they are not "
-            "(run without --export, or register an encoder of that length)"
-        )
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    config = PretrainConfig(
-        steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed
-    )
-    workdir = args.workdir or cortexmt_home() / "pretrain" / spec.name
-    workdir.mkdir(parents=True, exist_ok=True)
-    from cortexmt.datasets import DatasetError
-
-    try:
-        pool = frame_pool(spec.config.image_size, workdir / "frames")
-    except DatasetError as error:
-        print(f"cortexmt-pretrain: {error}", file=sys.stderr)
-        return 1
-    print(f"frame pool: {len(pool)} frames of {len(known_task_names())} known tasks")
-    trainer = Trainer(MAEConfig(encoder=spec.config), config, workdir, spec.preprocessing)
-    if trainer.resume():
-        print(f"resumed at step {trainer.step} from {trainer.checkpoint_path}")
-    train(trainer, pool, args.checkpoint_every)
-    plot_loss(workdir / "log.csv", workdir / "loss.png", spec.name)
-    if args.export is not None:
-        command = shlex.join(["cortexmt-pretrain", *(sys.argv[1:] if argv is None else argv)])
-        path = export(trainer, len(pool), args.export, command, spec)
-        plot_loss(workdir / "log.csv", args.export / spec.companion("-loss.png"), spec.name)
-        print(f"exported {path}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

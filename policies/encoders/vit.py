@@ -118,7 +118,8 @@ def build_vit(config: ViTConfig):
 @dataclass
 class EncoderOutput:
     cls: torch.Tensor  # (N, width): the CLS token after the final norm
-    patches: torch.Tensor  # (N, num_patches, width): the patch tokens after the final norm
+    #: (N, num_patches, width): the patch tokens after the final norm (None: not kept)
+    patches: torch.Tensor | None
 
 
 class FrozenViT(nn.Module):

@@ -10,8 +10,9 @@ import numpy as np
 import torch
 
 from cortexmt.agents import Agent, TaskInfo
-from cortexmt.policies.adapters.checkpoint import load_agent_checkpoint
-from cortexmt.policies.frame_history import FrameHistory
+from cortexmt.policies.imitation.features import FrameHistory
+from cortexmt.policies.imitation.policy_files import load_agent_checkpoint
+from cortexmt.policies.single_task.modeling_single_task import SingleTaskPolicies
 
 DEFAULT_CHECKPOINT = (
     Path(__file__).resolve().parent.parent / "weights" / "single-task-cls-cpu.safetensors"
@@ -23,7 +24,7 @@ class SingleTaskAgent(Agent):
 
     def __init__(self, checkpoint: str | None = None) -> None:
         self.path, self.policy, self.metadata = load_agent_checkpoint(
-            checkpoint, DEFAULT_CHECKPOINT, "single-task-cls"
+            checkpoint, DEFAULT_CHECKPOINT, SingleTaskPolicies
         )
         self._task: str | None = None
         self._history = FrameHistory()

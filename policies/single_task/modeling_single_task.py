@@ -1,34 +1,18 @@
 """Single-task policies on frozen CLS features (the paper's row (a)).
 
 The encoder is frozen and has no adapters, so a frame's feature never changes: training
-encodes every frame once (:func:`encode_all`) and fits each task's MLP on the cached
-features, which takes minutes rather than hours.
+encodes every frame once and fits each task's MLP on the cached features, which takes
+minutes rather than hours.
 """
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
-import numpy as np
 import torch
 from torch import nn
 
-from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, FRAME_STACK, PROPRIO_SIZE
+from cortexmt.catalogue import ACTION_SIZE, FRAME_STACK, PROPRIO_SIZE
 from cortexmt.policies.encoders import FrozenViT
-
-
-@dataclass(frozen=True)
-class SingleTaskConfig:
-    encoder: str = "mae-tiny-cortexmt"
-    hidden: tuple[int, ...] = (256, 256, 256)
-    tasks: tuple[str, ...] = tuple(s.name for s in CATALOGUE.select("known"))
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, values: dict) -> SingleTaskConfig:
-        return cls(**{**values, "hidden": tuple(values["hidden"]), "tasks": tuple(values["tasks"])})
+from cortexmt.policies.single_task.configuration_single_task import SingleTaskConfig
 
 
 def task_key(task: str) -> str:
@@ -36,6 +20,9 @@ def task_key(task: str) -> str:
 
 
 class SingleTaskPolicies(nn.Module):
+    checkpoint_kind = "single-task-cls"
+    config_class = SingleTaskConfig
+
     def __init__(self, config: SingleTaskConfig, encoder: FrozenViT) -> None:
         super().__init__()
         self.config, self.encoder = config, encoder
@@ -62,9 +49,3 @@ class SingleTaskPolicies(nn.Module):
 
     def trainable_state_dict(self) -> dict[str, torch.Tensor]:
         return {k: v for k, v in self.state_dict().items() if not k.startswith("encoder.")}
-
-
-def encode_all(encoder: FrozenViT, frames: np.ndarray, batch: int = 256, progress=False):
-    """CLS features of every frame, computed once (the cache training reads)."""
-    desc = "encoding frames" if progress else None
-    return torch.cat([out.cls for _, out in encoder.encode_dataset(frames, batch, desc)])

@@ -21,7 +21,8 @@ from safetensors.torch import save_file
 import cortexmt  # noqa: F401  (registers the envs)
 from cortexmt.catalogue import ACTION_SIZE, CATALOGUE
 from cortexmt.policies.adapters.agent import DEFAULT_CHECKPOINT
-from cortexmt.policies.adapters.checkpoint import load_policy
+from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+from cortexmt.policies.imitation.policy_files import load_policy
 
 TASKS = ("adroit-relocate", "dmc-walker-walk", "metaworld-assembly")
 OUT = Path(__file__).with_name("adapters_regression.safetensors")
@@ -42,7 +43,7 @@ def main() -> None:
     frames = torch.from_numpy(np.stack(pixels))
     proprio = torch.from_numpy(np.stack(proprio)).float()
     rows = torch.tensor([CATALOGUE.index(task) for task in TASKS])
-    policy, _ = load_policy(DEFAULT_CHECKPOINT, kind="adapters")
+    policy, _ = load_policy(DEFAULT_CHECKPOINT, AdaptersPolicy)
     with torch.no_grad():
         actions = policy(frames, proprio, policy.task_embedding(rows))
     digest = hashlib.sha256(DEFAULT_CHECKPOINT.read_bytes()).hexdigest()

@@ -1,4 +1,4 @@
-"""``cortexmt-evaluate-encoder``: what a shipped encoder learned, on frames it never saw.
+"""What an encoder learned, on frames it never saw (``cortexmt-evaluate-encoder``).
 
 Two measurements, both on the demonstrations :mod:`~cortexmt.policies.encoders.pretrain`
 held out (the last few demos of each known task's dataset):
@@ -19,12 +19,7 @@ held out (the last few demos of each known task's dataset):
 
 from __future__ import annotations
 
-import argparse
-import json
 import pickle
-import shlex
-import sys
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +28,7 @@ import numpy as np
 import torch
 
 from cortexmt.atomic import write_atomically
-from cortexmt.catalogue import CATALOGUE
+from cortexmt.catalogue import CATALOGUE, known_task_names
 from cortexmt.metrics import mean_and_standard_error
 from cortexmt.policies.encoders import (
     WEIGHTS_DIR,
@@ -41,14 +36,11 @@ from cortexmt.policies.encoders import (
     Preprocessing,
     get_encoder_spec,
     make_encoder,
-    shipped_encoders,
 )
-from cortexmt.policies.encoders.checkpoints import file_sha256
 from cortexmt.policies.encoders.mae import MAEConfig, MaskedAutoencoder
 from cortexmt.policies.encoders.pretrain import (
     ENCODER,
     HELD_OUT_DEMOS,
-    known_task_names,
     split_demos,
 )
 from cortexmt.provenance import git_commit
@@ -352,73 +344,7 @@ def summarise_probe(pretrained: dict, random_init: dict) -> dict:
     return summary
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="cortexmt-evaluate-encoder",
-        description=__doc__,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    parser.add_argument("--encoder", default=ENCODER, choices=shipped_encoders())
-    source = parser.add_mutually_exclusive_group()
-    source.add_argument("--weights-dir", type=Path, default=WEIGHTS_DIR)
-    source.add_argument(
-        "--pretraining-state",
-        type=Path,
-        default=None,
-        help="measure a cortexmt-pretrain checkpoint (a work folder's state.pt) of --encoder's "
-        "architecture instead of its exported files, e.g. a run part-way; needs --out",
-    )
-    parser.add_argument(
-        "--pictures",
-        type=Path,
-        default=None,
-        help="default docs/encoder/<encoder>, or <out without .json>-pictures for a checkpoint",
-    )
-    parser.add_argument(
-        "--out", type=Path, default=None, help="default <weights-dir>/<encoder>-eval.json"
-    )
-    parser.add_argument(
-        "--probe-seeds", type=int, default=PROBE_SEEDS, help="probe seeds 0, 1, ..."
-    )
-    args = parser.parse_args(argv)
-    if args.probe_seeds < 2:
-        parser.error(
-            f"--probe-seeds must be >= 2 (a standard error needs two), got {args.probe_seeds}"
-        )
-    spec = get_encoder_spec(args.encoder)
-    command = shlex.join(["cortexmt-evaluate-encoder", *(sys.argv[1:] if argv is None else argv)])
-    if args.pretraining_state is None:
-        out = args.out or args.weights_dir / spec.companion("-eval.json")
-        pictures = args.pictures or Path("docs/encoder") / spec.name
-        report = evaluate(spec, args.weights_dir, pictures, args.probe_seeds, command)
-        report["weights"] = {"sha256": file_sha256(args.weights_dir / spec.shipped_weights)}
-    else:
-        if args.out is None:
-            parser.error("--pretraining-state needs --out (the shipped report is not replaced)")
-        if not args.pretraining_state.is_file():
-            parser.error(f"--pretraining-state: no file at {args.pretraining_state}")
-        out = args.out
-        pictures = args.pictures or out.with_name(f"{out.stem}-pictures")
-        with tempfile.TemporaryDirectory() as unpacked:
-            try:
-                step = unpack_pretraining_state(args.pretraining_state, spec, Path(unpacked))
-            except ValueError as error:
-                parser.error(f"--pretraining-state: {error}")
-            report = evaluate(spec, Path(unpacked), pictures, args.probe_seeds, command)
-        report["weights"] = {
-            "pretraining_state": str(args.pretraining_state),
-            "step": step,
-            "sha256": file_sha256(args.pretraining_state),
-        }
-    write_atomically(out, lambda tmp: Path(tmp).write_text(json.dumps(report, indent=2) + "\n"))
-    print(json.dumps(report["reconstruction"]["all"]))
-    for kind in PROBE_FEATURES:
-        probe = report["probe_r2"][kind]
-        print(kind, {k: (probe[k]["mean"], probe[k]["se"]) for k in (*PROBE_RUNS, "difference")})
-    return 0
-
-
-def evaluate(
+def encoder_report(
     spec: EncoderSpec, weights_dir: Path, pictures: Path, probe_seeds: int, command: str
 ) -> dict:
     """The report of the encoder whose files lie in ``weights_dir`` under ``spec``'s names."""
@@ -483,7 +409,3 @@ def _ratio(model_mse: list[torch.Tensor], colour_mse: list[torch.Tensor]) -> dic
         "mean_colour_mse": round(colour, 6),
         "ratio": round(ours / colour, 4),
     }
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

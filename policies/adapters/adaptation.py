@@ -20,7 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy, imitation_step
+from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+from cortexmt.policies.imitation.batches import ChunkSampler
+from cortexmt.policies.imitation.objective import imitation_step
 
 
 @dataclass(frozen=True)
@@ -46,15 +48,13 @@ def _fit(
     returns the loss per step. ``after_step(n)`` is called after step n (1-based)."""
     from tqdm import tqdm
 
-    from cortexmt.policies.adapters.training import ChunkSampler, forward_distinct_frames
-
     optimiser = torch.optim.AdamW(parameters, lr=config.lr)
     sampler = ChunkSampler(data.windows, config.chunk)
     generator = np.random.default_rng(config.seed)
     losses = []
     for step in tqdm(range(1, config.steps + 1), desc=desc, disable=not progress):
         index = sampler.batch(config.batch_size, generator)
-        predicted = forward_distinct_frames(policy, data, index, embedding.expand(len(index), -1))
+        predicted = policy.act_on_samples(data, index, embedding.expand(len(index), -1))
         losses.append(imitation_step(optimiser, predicted, data, index))
         if after_step is not None:
             after_step(step)

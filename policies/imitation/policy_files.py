@@ -1,10 +1,13 @@
 """Agent checkpoints: the trained weights in safetensors, the frozen encoder by reference.
 
 A checkpoint file holds every trained tensor (adapters, aggregation, policy, task
-embeddings) and, in its metadata, the model kind, its configuration and the encoder's name
-and weights digest. Loading rebuilds the encoder from its own weights and refuses a
-different file than the one the agent was trained on. Used by every frozen-encoder agent
-(``adapters``, ``single-task-cls``).
+embeddings, heads) and, in its metadata, the model kind, its configuration and the encoder's
+name and weights digest. Loading rebuilds the encoder from its own weights and refuses a
+different file than the one the agent was trained on.
+
+A model class declares its own kind: ``checkpoint_kind`` (the name written into the file)
+and ``config_class`` (with ``to_dict`` / ``from_dict``); loading is always asked for a model
+class, so a file of another kind is refused by name and this module knows no agent.
 """
 
 from __future__ import annotations
@@ -17,34 +20,12 @@ from cortexmt.atomic import write_atomically
 from cortexmt.policies.encoders import CheckpointError, FrozenViT, make_encoder
 
 
-def _kinds() -> dict[str, tuple[type, type]]:
-    """Model kind -> (config class, model class); imported here to keep loading lazy."""
-    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
-    from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
-    from cortexmt.policies.single_task.modeling_single_task import (
-        SingleTaskConfig,
-        SingleTaskPolicies,
-    )
-
-    return {
-        "adapters": (AdaptersConfig, AdaptersPolicy),
-        "single-task-cls": (SingleTaskConfig, SingleTaskPolicies),
-    }
-
-
-def kind_of(policy) -> str:
-    for kind, (_, model_class) in _kinds().items():
-        if isinstance(policy, model_class):
-            return kind
-    raise TypeError(f"no checkpoint kind for {type(policy).__name__}")
-
-
 def save_policy(path: str | Path, policy, extra: dict[str, Any] | None = None):
     from safetensors.torch import save_file
 
     tensors = {k: v.detach().contiguous() for k, v in policy.trainable_state_dict().items()}
     metadata = {
-        "kind": kind_of(policy),
+        "kind": policy.checkpoint_kind,
         "config": json.dumps(policy.config.to_dict()),
         "encoder": json.dumps(policy.encoder.reference),
         "extra": json.dumps(extra or {}),
@@ -68,24 +49,20 @@ def read_metadata(path: str | Path) -> dict[str, Any]:
 
 def load_policy(
     path: str | Path,
+    model_class: type,
     encoder: FrozenViT | None = None,
     encoder_weights: str | Path | None = None,
-    kind: str | None = None,
 ):
-    """The policy in eval mode and its metadata; ``encoder_weights`` for paper-scale encoders.
-
-    ``kind`` (``adapters``, ``single-task-cls``) refuses a checkpoint of another model.
-    """
+    """The ``model_class`` policy in eval mode and its metadata; a checkpoint of another kind
+    is refused. ``encoder_weights`` for paper-scale encoders, whose files are the user's."""
     from safetensors.torch import load_file
 
     metadata = read_metadata(path)
-    kinds = _kinds()
-    if metadata["kind"] not in kinds or (kind is not None and metadata["kind"] != kind):
+    if metadata["kind"] != model_class.checkpoint_kind:
         raise CheckpointError(
-            f"{path}: a {metadata['kind']!r} checkpoint, expected {kind or sorted(kinds)}"
+            f"{path}: a {metadata['kind']!r} checkpoint, expected {model_class.checkpoint_kind!r}"
         )
-    config_class, model_class = kinds[metadata["kind"]]
-    config = config_class.from_dict(metadata["config"])
+    config = model_class.config_class.from_dict(metadata["config"])
     reference = metadata["encoder"]
     if encoder is None:
         pretrained = reference["weights_sha256"] is not None
@@ -106,13 +83,14 @@ def load_policy(
     return policy.eval(), metadata
 
 
-def load_agent_checkpoint(checkpoint: str | None, default: Path, kind: str):
+def load_agent_checkpoint(checkpoint: str | None, default: Path, model_class: type):
     """(path, policy, metadata) for an agent: ``checkpoint`` or the shipped ``default``."""
     path = Path(checkpoint) if checkpoint is not None else default
     if not path.exists():
+        kind = model_class.checkpoint_kind
         raise FileNotFoundError(
             f"no {kind} checkpoint at {path}; train one with `cortexmt-train --agent {kind}` "
             "or pass --checkpoint"
         )
-    policy, metadata = load_policy(path, kind=kind)
+    policy, metadata = load_policy(path, model_class)
     return path, policy, metadata

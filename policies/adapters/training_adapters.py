@@ -1,0 +1,228 @@
+"""Behaviour cloning of the multi-task adapter policy (``cortexmt-train --agent adapters``).
+
+Batches are made of short runs of consecutive samples (``chunk``): where frames are encoded,
+neighbours share two of their three frames, so each distinct frame of a batch is encoded
+once (:meth:`AdaptersPolicy.act_on_samples`). While the encoder's outputs are fixed (no
+middle adapter, or the warm-up that holds them at the identity) they are computed once for
+the whole dataset and steps read them. Randomness of step ``s`` in epoch ``k`` depends only
+on ``(seed, k, s)``; a checkpoint (weights, optimiser, epoch) is written after every epoch,
+so a resumed run ends where an uninterrupted one would. Every ``val_every`` epochs the
+epoch's checkpoint is scored on validation seeds by the harness and the best is kept as
+``best.safetensors``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cortexmt.catalogue import CATALOGUE
+from cortexmt.policies.adapters.configuration_adapters import AdaptersTrainConfig
+from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+from cortexmt.policies.encoders import EncoderOutput, make_encoder
+from cortexmt.policies.imitation.batches import ChunkSampler
+from cortexmt.policies.imitation.features import encode_frames_once
+from cortexmt.policies.imitation.objective import imitation_step
+from cortexmt.policies.imitation.policy_files import load_policy, save_policy
+from cortexmt.policies.imitation.training import (
+    STATE_FILE,
+    TrainingError,
+    changed_fields,
+    epoch_file,
+    load_optimiser,
+    plot_validation,
+    run_log,
+    save_optimiser,
+    saved_run,
+    score_on_validation_seeds,
+    select_best,
+    tasks_mean,
+)
+from cortexmt.provenance import git_commit
+from cortexmt.runfolder import peak_rss_gb
+
+
+def embedding_rows(tasks: Sequence[str]) -> np.ndarray:
+    """Task-embedding row of each task position in ``tasks`` (DemoWindows numbers tasks by
+    position; the rows are the tasks' indices among the 12 known tasks, whatever subset is
+    trained)."""
+    return np.array([CATALOGUE.index(task) for task in tasks])
+
+
+def build_policy(config: AdaptersTrainConfig, encoder=None) -> AdaptersPolicy:
+    model_config = config.model_config()
+    torch.manual_seed(config.seed)
+    encoder = encoder or make_encoder(model_config.encoder)
+    return AdaptersPolicy(model_config, encoder)
+
+
+class AdaptersTrainer:
+    def __init__(self, config: AdaptersTrainConfig, data, workdir: Path, encoder=None) -> None:
+        self.config, self.data, self.workdir = config, data, workdir
+        workdir.mkdir(parents=True, exist_ok=True)
+        self.embedding_rows = embedding_rows(config.tasks)
+        self.policy = build_policy(config, encoder)
+        self.optimizer = torch.optim.Adam(
+            [p for p in self.policy.parameters() if p.requires_grad], lr=config.lr
+        )
+        self.sampler = ChunkSampler(
+            data.windows, config.chunk, data.task_positions, config.task_weighting
+        )
+        self.epoch = 0
+        self._cache: EncoderOutput | None = None
+        middle = self.policy.middle
+        if config.warmup_epochs and middle and not all(a.is_identity for a in middle):
+            raise TrainingError("warmup_epochs needs middle adapters that start as the identity")
+
+    def _start_from(self, path: Path) -> None:
+        policy, _ = load_policy(path, AdaptersPolicy, encoder=self.policy.encoder)
+        if policy.config != self.policy.config:
+            theirs, ours = policy.config.to_dict(), self.policy.config.to_dict()
+            changed = sorted(k for k in ours if theirs[k] != ours[k])
+            raise TrainingError(
+                f"{path} holds a policy with other {', '.join(changed)} than preset "
+                f"{self.config.preset!r}"
+            )
+        self.policy.load_state_dict(policy.state_dict())
+
+    def uses_cache(self) -> bool:
+        """Whether this epoch's encoder outputs are fixed (no middle adapter, or warm-up)."""
+        return self.policy.middle is None or self.epoch < self.config.warmup_epochs
+
+    def cache(self, progress: bool = True) -> EncoderOutput | None:
+        if not self.uses_cache():
+            self._cache = None  # warm-up over: free the memory
+            return None
+        if self._cache is None:
+            self._cache = encode_frames_once(
+                self.policy.encoder, self.data.frames, progress=progress
+            )
+        return self._cache
+
+    @property
+    def steps_per_epoch(self) -> int:
+        return self.config.steps_per_epoch or max(1, len(self.data) // self.config.batch_size)
+
+    def state_path(self) -> Path:
+        return self.workdir / STATE_FILE
+
+    def save(self) -> Path:
+        checkpoint = save_policy(
+            epoch_file(self.workdir, self.epoch),
+            self.policy,
+            {"epoch": self.epoch, "train": asdict(self.config), "commit": git_commit()},
+        )
+        save_optimiser(self.state_path(), self.optimizer, self.epoch, asdict(self.config))
+        return checkpoint
+
+    def resume_or_start(self) -> bool:
+        """Continues the work folder's run (True) or starts one, from ``init_from`` when
+        given (False). A resumed run never rereads ``init_from``: its own epochs replaced it,
+        and the file may be gone."""
+        if self.resume():
+            return True
+        if self.config.init_from:
+            self._start_from(Path(self.config.init_from))
+        return False
+
+    def resume(self) -> bool:
+        """Continues the run in ``workdir``, if any. A run may be extended (more ``epochs``);
+        any other change of configuration is refused, naming the fields."""
+        if not self.state_path().exists():
+            return False
+        epoch, saved = saved_run(self.state_path())
+        changed = changed_fields(asdict(self.config), saved, asdict(AdaptersTrainConfig()))
+        if changed:
+            raise TrainingError(
+                f"{self.workdir} holds a run with other {', '.join(changed)}; use a new --workdir"
+            )
+        load_optimiser(self.state_path(), self.optimizer)
+        policy, _ = load_policy(
+            epoch_file(self.workdir, epoch), AdaptersPolicy, encoder=self.policy.encoder
+        )
+        self.policy.load_state_dict(policy.state_dict())
+        self.epoch = epoch
+        return True
+
+    def train_epoch(self, progress: bool = True) -> float:
+        from tqdm import tqdm
+
+        cache = self.cache(progress)
+        self.policy.train()
+        losses = []
+        steps = self.steps_per_epoch
+        for step in tqdm(
+            range(steps),
+            desc=f"epoch {self.epoch + 1}/{self.config.epochs}",
+            unit="step",
+            disable=not progress,
+        ):
+            generator = np.random.default_rng([self.config.seed, self.epoch, step])
+            index = self.sampler.batch(self.config.batch_size, generator)
+            tasks = torch.from_numpy(self.embedding_rows[self.data.task_positions[index]])
+            embedding = self.policy.task_embedding(tasks)
+            predicted = self.policy.act_on_samples(self.data, index, embedding, cache)
+            losses.append(imitation_step(self.optimizer, predicted, self.data, index))
+        self.epoch += 1
+        return float(np.mean(losses))
+
+
+def train_adapters(
+    config: AdaptersTrainConfig, data, workdir: Path, progress: bool = True, encoder=None
+) -> Path:
+    """Trains (or resumes, or extends) the run in ``workdir``; returns ``best.safetensors``."""
+    trainer = AdaptersTrainer(config, data, workdir, encoder)
+    log = run_log(workdir)
+    if trainer.resume_or_start():
+        print(f"resumed after epoch {trainer.epoch} from {workdir}")
+        logged = _cells(log.row(trainer.epoch) or {"epoch": trainer.epoch})
+        scored = _validate_if_due(trainer, logged)
+        if scored is not logged:
+            print(json.dumps(scored), flush=True)
+    while trainer.epoch < config.epochs:
+        start = time.perf_counter()
+        loss = trainer.train_epoch(progress)
+        trainer.save()
+        row = {
+            "epoch": trainer.epoch,
+            "loss": round(loss, 6),
+            "seconds": round(time.perf_counter() - start, 1),
+            "peak_rss_gb": peak_rss_gb(),
+        }
+        log.add(row)  # the epoch's record survives an interrupted validation
+        print(json.dumps(_validate_if_due(trainer, row)), flush=True)
+    best = select_best(workdir)
+    plot_validation(workdir, workdir / "validation.png")
+    return best
+
+
+def _cells(row: dict) -> dict:
+    """A logged row without its empty cells, its epoch as a number."""
+    return {**{k: v for k, v in row.items() if v != ""}, "epoch": int(row["epoch"])}
+
+
+def _validate_if_due(trainer: AdaptersTrainer, row: dict) -> dict:
+    """Scores the trainer's epoch on validation seeds when it is due and ``row`` (its log
+    record) has no score yet; returns the row, with the score when one was added. After an
+    interruption during validation this is what scores the epoch on resume (the harness
+    resumes its own journal)."""
+    epoch, config = trainer.epoch, trainer.config
+    due = epoch % config.val_every == 0 or epoch == config.epochs
+    if not due or row.get("val_tasks_avg"):
+        return row
+    results = score_on_validation_seeds(
+        "adapters",
+        epoch_file(trainer.workdir, epoch),
+        config.tasks,
+        config.val_episodes,
+        trainer.workdir / f"val-epoch{epoch:03d}.json",
+    )
+    row = {**row, "val_tasks_avg": round(tasks_mean(results), 3)}
+    run_log(trainer.workdir).add(row)
+    return row

@@ -1,0 +1,195 @@
+"""What both agents' training runs share: the optimiser's state on disk, validation through
+the harness, and choosing the epoch to ship.
+
+A work folder holds ``epochNNN.safetensors`` per epoch, the optimiser state
+(:data:`STATE_FILE`, safetensors, no pickle), ``log.csv`` (:data:`LOG_FIELDS`) and the
+validation results; :func:`select_best` copies the best validated epoch to
+``best.safetensors``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cortexmt.atomic import write_atomically
+from cortexmt.runfolder import CsvLog
+
+#: The work folder's resume file (optimiser, epoch, configuration); its presence means a run.
+STATE_FILE = "state.safetensors"
+LOG_FIELDS = ("epoch", "loss", "seconds", "peak_rss_gb", "val_tasks_avg")
+SELECTION = "highest validation mean score (val seeds 400+i), latest on ties"
+
+
+class TrainingError(RuntimeError):
+    """A work folder or a starting checkpoint does not fit the run asked for."""
+
+
+def run_log(workdir: Path) -> CsvLog:
+    return CsvLog(workdir / "log.csv", LOG_FIELDS, "epoch")
+
+
+def epoch_file(workdir: Path, epoch: int) -> Path:
+    return workdir / f"epoch{epoch:03d}.safetensors"
+
+
+def canonical(value) -> str:
+    return json.dumps(value, sort_keys=True)
+
+
+def save_optimiser(path: Path, optimiser: torch.optim.Optimizer, epoch: int, config: dict):
+    """The optimiser's state as safetensors (no pickle): one tensor per parameter and
+    statistic, the parameter groups, epoch and run configuration in the metadata."""
+    from safetensors.torch import save_file
+
+    state = optimiser.state_dict()
+    tensors = {
+        f"{name}.{index}": value.detach().clone().contiguous()
+        for index, statistics in state["state"].items()
+        for name, value in statistics.items()
+    }
+    metadata = {
+        "param_groups": canonical(state["param_groups"]),
+        "epoch": str(epoch),
+        "config": canonical(config),
+    }
+    write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata))
+
+
+def saved_run(path: Path) -> tuple[int, dict]:
+    """(epoch, run configuration) of a :func:`save_optimiser` file, tensors unread, so a
+    different run is refused before its state meets this optimiser."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as handle:
+        metadata = handle.metadata()
+    return int(metadata["epoch"]), json.loads(metadata["config"])
+
+
+def load_optimiser(path: Path, optimiser: torch.optim.Optimizer) -> None:
+    """Restores :func:`save_optimiser`'s state into ``optimiser``."""
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as handle:
+        groups = json.loads(handle.metadata()["param_groups"])
+        statistics: dict[int, dict[str, torch.Tensor]] = {}
+        for key in list(handle.keys()):
+            name, index = key.rsplit(".", 1)
+            statistics.setdefault(int(index), {})[name] = handle.get_tensor(key)
+    optimiser.load_state_dict({"state": statistics, "param_groups": groups})
+
+
+def changed_fields(config: dict, saved: dict, defaults: dict, ignore=("epochs",)) -> list[str]:
+    """The fields in which a run asked for differs from the one saved (a field the saved run
+    predates counts as its default)."""
+    return sorted(
+        k
+        for k, v in config.items()
+        if k not in ignore and canonical(v) != canonical(saved.get(k, defaults[k]))
+    )
+
+
+def score_on_validation_seeds(
+    agent: str, checkpoint: Path, tasks: Sequence[str], episodes: int, out: Path
+) -> dict:
+    """Scores ``checkpoint`` on validation seeds through the harness (journalled, resumable);
+    the results file records the ``cortexmt-eval`` command that reproduces it."""
+    from cortexmt.evaluation import EvalConfig, evaluate
+    from cortexmt.runfolder import recorded_command
+
+    # Training waits for validation, so its workers may take every core.
+    workers = min(2, os.cpu_count() or 1)
+    arguments = ["--agent", agent, "--checkpoint", str(checkpoint), "--tasks", *tasks]
+    arguments += ["--split", "val", "--episodes", str(episodes), "--batch-size", str(episodes)]
+    arguments += ["--workers", str(workers), "--out", str(out)]
+    eval_config = EvalConfig(
+        agent=agent,
+        tasks=tuple(tasks),
+        split="val",
+        episodes=episodes,
+        checkpoint=str(checkpoint),
+        batch_size=episodes,
+        workers=workers,
+        command=recorded_command("cortexmt-eval", arguments),
+    )
+    return evaluate(eval_config, str(out), progress=False)
+
+
+def tasks_mean(results: dict) -> float:
+    return float(np.mean([task["mean"] for task in results["tasks"].values()]))
+
+
+def select_best(workdir: Path) -> Path:
+    """The validated epoch with the highest mean score (the latest on ties) -> best file.
+    Epochs whose checkpoint was pruned (a committed run keeps only its latest) are skipped."""
+    rows = [
+        r
+        for r in run_log(workdir).rows()
+        if r.get("val_tasks_avg") and epoch_file(workdir, int(r["epoch"])).exists()
+    ]
+    if not rows:
+        raise TrainingError(f"{workdir}: no validated epoch whose checkpoint is still there")
+    best = max(rows, key=lambda r: (float(r["val_tasks_avg"]), int(r["epoch"])))
+    source = epoch_file(workdir, int(best["epoch"]))
+    target = workdir / "best.safetensors"
+    write_atomically(target, lambda tmp: Path(tmp).write_bytes(source.read_bytes()))
+    return target
+
+
+def plot_validation(workdir: Path, image: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = run_log(workdir).rows()
+    figure, left = plt.subplots(figsize=(6, 3.5), dpi=110)
+    left.plot([int(r["epoch"]) for r in rows], [float(r["loss"]) for r in rows], color="C0")
+    left.set(xlabel="epoch", ylabel="training loss (masked MSE)")
+    right = left.twinx()
+    validated = [r for r in rows if r.get("val_tasks_avg")]
+    right.plot(
+        [int(r["epoch"]) for r in validated],
+        [float(r["val_tasks_avg"]) for r in validated],
+        "o-",
+        color="C1",
+    )
+    right.set(ylabel="validation mean score")
+    figure.tight_layout()
+    write_atomically(image, lambda tmp: figure.savefig(tmp))
+    plt.close(figure)
+
+
+def export_checkpoint(best: Path, export: Path, workdir: Path, selection: str = SELECTION):
+    """Copies ``best`` to ``export`` with its model card (``<export>.json``): how it was made,
+    from the run's own records (command, configuration, commit, per-epoch loss, time, memory
+    and validation scores). Returns the card's path."""
+    import hashlib
+
+    from cortexmt.policies.imitation.policy_files import read_metadata
+    from cortexmt.runfolder import model_card, write_model_card
+
+    write_atomically(export, lambda tmp: Path(tmp).write_bytes(best.read_bytes()))
+    metadata = read_metadata(export)
+    rows = run_log(workdir).rows()
+    card = model_card(
+        "agent",
+        export.name,
+        (workdir / "command.txt").read_text().strip(),
+        sha256=hashlib.sha256(export.read_bytes()).hexdigest(),
+        model=metadata["kind"],
+        config=metadata["config"],
+        encoder=metadata["encoder"],
+        selected_epoch=metadata["extra"].get("epoch"),
+        selection=selection,
+        train=metadata["extra"].get("train"),
+        trained_at_commit=metadata["extra"].get("commit"),
+        training_seconds=round(sum(float(r["seconds"]) for r in rows), 1),
+        epochs=rows,
+    )
+    return write_model_card(export.with_suffix(".json"), card)

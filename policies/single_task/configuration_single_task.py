@@ -1,0 +1,43 @@
+"""Configuration of the ``single-task-cls`` agent (row (a)) and of its training run."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+from cortexmt.catalogue import known_task_names
+
+
+@dataclass(frozen=True)
+class SingleTaskConfig:
+    """The model: one MLP head per task on the frozen encoder's CLS token."""
+
+    encoder: str = "mae-tiny-cortexmt"
+    hidden: tuple[int, ...] = (256, 256, 256)
+    tasks: tuple[str, ...] = field(default_factory=known_task_names)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> SingleTaskConfig:
+        return cls(**{**values, "hidden": tuple(values["hidden"]), "tasks": tuple(values["tasks"])})
+
+
+@dataclass(frozen=True)
+class SingleTaskTrainConfig:
+    """``cortexmt-train --agent single-task-cls``: every head fitted on its task's samples
+    (cached CLS features), then one validation of the result. The defaults are the shipped
+    row (a)'s recipe."""
+
+    tasks: tuple[str, ...] = field(default_factory=known_task_names)
+    encoder: str = "mae-tiny-cortexmt"
+    epochs: int = 20
+    batch_size: int = 64
+    lr: float = 1e-3
+    seed: int = 0
+    val_episodes: int = 5
+
+    def __post_init__(self) -> None:
+        for name in ("epochs", "batch_size", "val_episodes"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")

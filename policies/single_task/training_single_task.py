@@ -1,0 +1,104 @@
+"""Training row (a) (``cortexmt-train --agent single-task-cls``): each known task's MLP on
+cached CLS features of its own demonstrations, then one validation of the result.
+
+Nothing is selected: the heads after the last epoch are the checkpoint, and the model card
+says so.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cortexmt.policies.encoders import make_encoder
+from cortexmt.policies.imitation.features import encode_frames_once
+from cortexmt.policies.imitation.objective import imitation_step
+from cortexmt.policies.imitation.policy_files import save_policy
+from cortexmt.policies.imitation.training import run_log, score_on_validation_seeds, tasks_mean
+from cortexmt.policies.single_task.configuration_single_task import (
+    SingleTaskConfig,
+    SingleTaskTrainConfig,
+)
+from cortexmt.policies.single_task.modeling_single_task import SingleTaskPolicies, task_key
+from cortexmt.provenance import git_commit
+from cortexmt.runfolder import peak_rss_gb
+
+SELECTION = "none: the heads after the last epoch; one validation run scores them"
+
+
+def train_single_task(
+    policies: SingleTaskPolicies, data, config: SingleTaskTrainConfig, progress: bool = True
+) -> dict[str, float]:
+    """Fits every head on its task's samples; returns each task's final training loss.
+
+    ``data`` is a :class:`~cortexmt.datasets.DemoWindows` over ``policies.config.tasks``
+    (task positions are positions in that tuple).
+    """
+    features = encode_frames_once(policies.encoder, data.frames, patches=False, progress=progress)
+    features = features.cls
+    losses = {}
+    for position, task in enumerate(policies.config.tasks):
+        rows = np.flatnonzero(data.task_positions == position)
+        torch.manual_seed(config.seed + position)
+        head = policies.heads[task_key(task)]
+        optimiser = torch.optim.Adam(head.parameters(), lr=config.lr)
+        generator = np.random.default_rng([config.seed, position])
+        policies.train()
+        for _ in range(config.epochs):
+            for batch in np.array_split(
+                generator.permutation(rows), max(1, len(rows) // config.batch_size)
+            ):
+                predicted = policies.act(
+                    task,
+                    features[data.windows[batch]],
+                    torch.from_numpy(data.proprio[batch]).float(),
+                )
+                loss = imitation_step(optimiser, predicted, data, batch)
+        losses[task] = loss
+        if progress:
+            print(f"{task}: final batch loss {losses[task]:.4f}", flush=True)
+    return losses
+
+
+def build_single_task(tasks, encoder) -> SingleTaskPolicies:
+    torch.manual_seed(0)
+    return SingleTaskPolicies(SingleTaskConfig(encoder=encoder.name, tasks=tuple(tasks)), encoder)
+
+
+def run_single_task(
+    config: SingleTaskTrainConfig, data, workdir: Path, progress: bool = True, encoder=None
+) -> Path:
+    """Trains the heads, saves them as ``best.safetensors`` (the only candidate), scores
+    them on validation seeds and logs the run; returns the checkpoint."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    policies = build_single_task(config.tasks, encoder or make_encoder(config.encoder))
+    start = time.perf_counter()
+    losses = train_single_task(policies, data, config, progress)
+    path = save_policy(
+        workdir / "best.safetensors",
+        policies.eval(),
+        {
+            "epoch": config.epochs,
+            "train": asdict(config),
+            "commit": git_commit(),
+            "final_losses": losses,
+        },
+    )
+    results = score_on_validation_seeds(
+        "single-task-cls", path, config.tasks, config.val_episodes, workdir / "val.json"
+    )
+    row = {
+        "epoch": config.epochs,
+        "loss": round(float(np.mean(list(losses.values()))), 6),
+        "seconds": round(time.perf_counter() - start, 1),
+        "peak_rss_gb": peak_rss_gb(),
+        "val_tasks_avg": round(tasks_mean(results), 3),
+    }
+    run_log(workdir).add(row)
+    print(json.dumps(row), flush=True)
+    return path

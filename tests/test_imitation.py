@@ -1,0 +1,86 @@
+"""The shared imitation layer: samplers, checkpoints, validation through the harness."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from frozen_agents import TASKS, config
+
+from cortexmt.policies import encoders
+from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+from cortexmt.policies.encoders import CheckpointError
+from cortexmt.policies.imitation.policy_files import load_policy, save_policy
+
+
+def test_chunks_never_cross_an_episode(data):
+    from cortexmt.policies.imitation.batches import ChunkSampler
+
+    sampler = ChunkSampler(data.windows, 4)
+    episode = np.cumsum(data.windows[:, 0] == data.windows[:, -1])
+    for seed in range(20):
+        index = sampler.batch(16, np.random.default_rng(seed)).reshape(-1, 4)
+        assert all(len(set(episode[chunk])) == 1 for chunk in index)
+        assert (np.diff(index, axis=1) == 1).all()
+
+
+@pytest.mark.parametrize(
+    ("weighting", "expected"),
+    [("length", None), ("uniform", [0.5, 0.5]), ("sqrt", [1 / 3, 2 / 3])],
+)
+def test_task_weighting_sets_how_often_each_task_is_drawn(weighting, expected):
+    from cortexmt.policies.imitation.batches import ChunkSampler
+
+    # Task 0 has 10 samples, task 1 has 40 (one episode each): sqrt weights them 1 : 2.
+    windows = np.concatenate(
+        [np.repeat(np.arange(10)[:, None], 3, 1), 10 + np.repeat(np.arange(40)[:, None], 3, 1)]
+    )
+    windows[0], windows[10] = 0, 10  # the first step repeats its frame: an episode starts
+    task_ids = np.repeat([0, 1], [10, 40])
+    sampler = ChunkSampler(windows, 1, task_ids, weighting)
+    if expected is None:
+        assert sampler.probabilities is None
+        return
+    share = [sampler.probabilities[task_ids[sampler.starts] == t].sum() for t in (0, 1)]
+    assert share == pytest.approx(expected)
+    drawn = task_ids[sampler.batch(20_000, np.random.default_rng(0))]
+    assert np.mean(drawn == 0) == pytest.approx(expected[0], abs=0.02)
+
+
+def test_checkpoint_round_trip_and_encoder_check(data, small_encoder, tmp_path):
+    from cortexmt.policies.adapters.training_adapters import build_policy
+
+    policy = build_policy(config(), small_encoder).eval()
+    path = save_policy(tmp_path / "p.safetensors", policy, {"epoch": 1})
+    loaded, metadata = load_policy(path, AdaptersPolicy, encoder=small_encoder)
+    assert metadata["extra"] == {"epoch": 1}
+    for key, value in policy.trainable_state_dict().items():
+        assert torch.equal(value, loaded.trainable_state_dict()[key])
+    assert not any(k.startswith("encoder.") for k in loaded.trainable_state_dict())
+    other = encoders.make_encoder("mae-tiny-cortexmt", pretrained=False)
+    with pytest.raises(CheckpointError, match="trained on encoder"):
+        load_policy(path, AdaptersPolicy, encoder=other)
+
+
+def test_a_validation_records_the_eval_command_that_reproduces_it(tmp_path, monkeypatch):
+    import shlex
+
+    import cortexmt.cli.eval as eval_cli
+    import cortexmt.evaluation as evaluation
+    from cortexmt.policies.imitation.training import score_on_validation_seeds
+
+    seen = []
+
+    def evaluate(eval_config, out, progress=True):
+        seen.append((eval_config, str(out)))
+        return {"tasks": {}}
+
+    monkeypatch.setattr(evaluation, "evaluate", evaluate)
+    monkeypatch.setattr(eval_cli, "evaluate", evaluate)
+    monkeypatch.setattr(eval_cli, "results_table", lambda results: "")
+    out = tmp_path / "val epoch002.json"  # a space, which the command must quote
+    score_on_validation_seeds("adapters", tmp_path / "e.safetensors", TASKS, 5, out)
+    recorded = seen[0][0].command
+    assert recorded.startswith("cortexmt-eval ")
+    assert eval_cli.main(shlex.split(recorded)[1:]) == 0
+    assert seen[1] == seen[0]  # the same configuration, command included, and output

@@ -1,0 +1,69 @@
+"""Row (a): single-task heads on cached CLS features, their agent and their training CLI."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from frozen_agents import TASKS
+
+from cortexmt.agents import TaskInfo
+from cortexmt.policies.imitation.policy_files import save_policy
+
+
+def test_single_task_policies_train_save_and_act(data, small_encoder, tmp_path):
+    from cortexmt.policies.single_task.agent import SingleTaskAgent
+    from cortexmt.policies.single_task.training_single_task import (
+        SingleTaskTrainConfig,
+        build_single_task,
+        train_single_task,
+    )
+
+    policies = build_single_task(TASKS, small_encoder)
+    data.actions[:] = 0.5
+    losses = train_single_task(policies, data, SingleTaskTrainConfig(epochs=20), progress=False)
+    assert set(losses) == set(TASKS) and max(losses.values()) < 0.05
+    agent = SingleTaskAgent(str(save_policy(tmp_path / "a.safetensors", policies.eval())))
+    agent.reset(TaskInfo.of("metaworld-hammer"), [0, 1])
+    hammer = np.flatnonzero(data.task_positions == 1)[5:7]
+    pixels = data.frames[data.windows[hammer]]  # two training windows of the task
+    actions = agent.act({"pixels": pixels, "proprio": np.zeros((2, 30), np.float32)})
+    with torch.no_grad():
+        features = policies.features(torch.from_numpy(pixels.reshape(-1, 32, 32, 3)))
+        expected = policies.act("metaworld-hammer", features.reshape(2, 3, -1), torch.zeros(2, 30))
+    np.testing.assert_allclose(actions, expected.clamp(-1, 1).numpy(), atol=1e-5)
+    with pytest.raises(ValueError, match="no single-task policy for adroit-pen"):
+        agent.reset(TaskInfo.of("adroit-pen"), [0])
+
+
+@pytest.mark.parametrize(
+    "option",
+    [["--chunk", "1"], ["--warmup-epochs", "2"], ["--preset", "no-adapters"], ["--val-every", "3"]],
+)
+def test_training_cli_refuses_adapters_options_for_row_a(option, capsys, monkeypatch):
+    import cortexmt.datasets as datasets
+    from cortexmt.cli.train import main
+
+    def no_datasets(tasks):
+        raise AssertionError("refused options must stop the run before any dataset is read")
+
+    monkeypatch.setattr(datasets, "DemoWindows", no_datasets)
+    with pytest.raises(SystemExit):
+        main(["--agent", "single-task-cls", *option])
+    assert (
+        f"{option[0]}: options of --agent adapters, not single-task-cls" in capsys.readouterr().err
+    )
+
+
+def test_training_cli_gives_row_a_its_own_defaults(tmp_path, monkeypatch):
+    import cortexmt.cli.train as train_cli
+    from cortexmt.policies.single_task.configuration_single_task import SingleTaskTrainConfig
+
+    seen = {}
+    monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks: "data")
+    monkeypatch.setattr(train_cli, "_train", lambda agent, cfg, data, wd: seen.update(cfg=cfg))
+    argv = ["--agent", "single-task-cls", "--tasks", "adroit-pen", "--lr", "0.01"]
+    assert train_cli.main([*argv, "--workdir", str(tmp_path)]) == 0
+    assert seen["cfg"] == SingleTaskTrainConfig(tasks=("adroit-pen",), lr=0.01)
+    assert seen["cfg"].epochs == 20  # the shipped row (a)'s recipe, not the adapters' default
+    assert (tmp_path / "command.txt").read_text().startswith("cortexmt-train --agent single")
