@@ -5,9 +5,11 @@ batches (runs of ``--chunk`` consecutive samples), one run, alternating step by 
 so that other load on the machine falls on all alike: the shared path encodes each
 distinct frame of a batch once, the stacked path encodes the three frames of every sample,
 and the cached path (warm-up epochs, presets without middle adapters) reads encoder
-outputs computed once. Prints training samples/s of each, the ratios, and peak memory.
+outputs computed once. Then full steps (middle adapters training) with the adapters in the
+last k blocks only, the frozen blocks before them read from a cached prefix, against k.
+Prints training samples/s of each, the ratios, and peak memory.
 
-    python benchmarks/train.py [--batch 64] [--chunk 16] [--steps 6]
+    python benchmarks/train.py [--batch 64] [--chunk 16] [--steps 6] [--adapted-blocks 12 8 4 2]
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from cortexmt.policies.adapters.configuration_adapters import AdaptersTrainConfi
 from cortexmt.policies.adapters.training_adapters import build_policy, embedding_rows
 from cortexmt.policies.encoders import make_encoder
 from cortexmt.policies.imitation.batches import ChunkSampler
-from cortexmt.policies.imitation.features import encode_frames_once
+from cortexmt.policies.imitation.features import encode_frames_once, encode_prefix_once
 from cortexmt.policies.imitation.objective import imitation_step
 from cortexmt.provenance import git_commit
 from cortexmt.runfolder import peak_rss_gb
@@ -67,19 +69,52 @@ def training_step(policy, optimiser, data, forward, index, rows) -> float:
     return time.perf_counter() - start
 
 
-def interleaved_samples_per_second(policy, data, forwards, batches, rows) -> list[float]:
-    """Samples/s of each forward, alternating them batch by batch so that load from other
-    processes on a shared machine falls on both alike (the ratio is what is reported)."""
-    optimiser = torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
-    policy.train()
-    for forward in forwards:  # warm-up
+def interleaved_samples_per_second(runs, data, batches, rows) -> list[float]:
+    """Samples/s of each ``(policy, forward)``, alternating them batch by batch so that load
+    from other processes on a shared machine falls on all alike (ratios are what is reported)."""
+    optimisers = [
+        torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
+        for policy, _ in runs
+    ]
+    for (policy, forward), optimiser in zip(runs, optimisers, strict=True):  # warm-up
+        policy.train()
         training_step(policy, optimiser, data, forward, batches[0], rows)
-    seconds = [0.0] * len(forwards)
+    seconds = [0.0] * len(runs)
     for index in batches[1:]:
-        for i, forward in enumerate(forwards):
+        for i, ((policy, forward), optimiser) in enumerate(zip(runs, optimisers, strict=True)):
             seconds[i] += training_step(policy, optimiser, data, forward, index, rows)
     samples = sum(len(b) for b in batches[1:])
     return [samples / s for s in seconds]
+
+
+def full_steps_by_adapted_blocks(data, batches, rows, encoder, adapted: list[int]) -> None:
+    """Full steps (middle adapters training) with adapters in the last k blocks, the blocks
+    before read from the cached prefix: samples/s against k, one interleaved run."""
+    runs, sizes = [], []
+    for k in adapted:
+        preset = "c-middle-c-top" if k == encoder.config.depth else f"c-middle-c-top-last{k}"
+        config = AdaptersTrainConfig(tasks=known_task_names(), preset=preset)
+        policy = build_policy(config, encoder)
+        prefix = None
+        if policy.first_adapted:
+            prefix = encode_prefix_once(encoder, data.frames, policy.first_adapted, progress=False)
+            sizes.append(prefix[0].numel() * prefix.element_size())
+
+        def forward(policy, data, index, rows, prefix=prefix):
+            e = policy.task_embedding(torch.from_numpy(rows[data.task_positions[index]]))
+            return policy.act_on_samples(data, index, e, prefix=prefix)
+
+        runs.append((policy, forward))
+    rates = interleaved_samples_per_second(runs, data, batches, rows)
+    print("\n| middle adapters in the last k blocks | full-step samples/s | cost vs k = 12 |")
+    print("|---|---|---|")
+    for k, rate in zip(adapted, rates, strict=True):
+        print(f"| {k} | {rate:.1f} | {rates[0] / rate:.2f} |")
+    if sizes:
+        print(
+            f"cached prefix: {sizes[0] / 1024:.1f} KiB per frame in fp32 (half in fp16), "
+            "whatever k (the tokens entering the first adapted block)"
+        )
 
 
 def main() -> None:
@@ -87,6 +122,13 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=64)
     parser.add_argument("--chunk", type=int, default=16)
     parser.add_argument("--steps", type=int, default=6)
+    parser.add_argument(
+        "--adapted-blocks",
+        type=int,
+        nargs="*",
+        default=[12, 8, 4, 2],
+        help="full-step cost against k (the first is the reference; none: skip)",
+    )
     args = parser.parse_args()
     tasks = known_task_names()
     config = AdaptersTrainConfig(tasks=tasks, batch_size=args.batch, chunk=args.chunk)
@@ -110,14 +152,17 @@ def main() -> None:
     def cached_forward(policy, data, index, rows):
         return shared_forward(policy, data, index, rows, cache)
 
-    shared, stacked, cached = interleaved_samples_per_second(
-        policy, data, (shared_forward, stacked_forward, cached_forward), batches, rows
-    )
+    forwards = (shared_forward, stacked_forward, cached_forward)
+    runs = [(policy, forward) for forward in forwards]
+    shared, stacked, cached = interleaved_samples_per_second(runs, data, batches, rows)
     peak_gb = peak_rss_gb()
     print("| forward | samples/s |\n|---|---|")
     print(f"| shared frames | {shared:.1f} |\n| 3 frames per sample | {stacked:.1f} |")
     print(f"| cached encoder outputs (warm-up) | {cached:.1f} |")
     print(f"\nshared / stacked: {shared / stacked:.2f}x; cached / shared: {cached / shared:.1f}x")
+    if args.adapted_blocks:
+        full_steps_by_adapted_blocks(data, batches, rows, policy.encoder, args.adapted_blocks)
+        peak_gb = peak_rss_gb()
     print(f"peak memory {peak_gb:.2f} GB")
 
 

@@ -215,3 +215,56 @@ def test_a_validation_interrupted_by_a_crash_is_done_on_resume(
     assert calls == ["val-epoch002.json"] * 2 + ["val-epoch004.json"]
     assert [r["val_tasks_avg"] for r in rows] == ["", "20.0", "", "30.0"]
     assert float(rows[1]["loss"]) > 0  # the epoch's own record kept
+
+
+def test_a_frozen_prefix_gives_the_same_actions_as_the_whole_network(data, small_encoder):
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+    from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
+    from cortexmt.policies.imitation.features import encode_prefix_once
+
+    torch.manual_seed(0)
+    model_config = AdaptersConfig(encoder="small-test", embedding_dim=8, adapted_blocks=1)
+    policy = AdaptersPolicy(model_config, small_encoder).eval()
+    assert policy.first_adapted == 1 and len(policy.middle) == 1
+    for adapter in policy.middle:  # moved from the identity: the task changes the tokens
+        torch.nn.init.normal_(adapter.net[-1].weight, std=0.1)
+    index = np.array([0, 1, 2, 3, 20, 21, 22, 23])
+    e = torch.randn(len(index), 8)
+    prefix = encode_prefix_once(small_encoder, data.frames, 1, batch=7, progress=False)
+    assert prefix.shape == (len(data.frames), 5, 32)  # CLS + 4 patches of 16 px at 32 px
+    with torch.no_grad():
+        whole = policy.act_on_samples(data, index, e)
+        from_prefix = policy.act_on_samples(data, index, e, prefix=prefix)
+        half = encode_prefix_once(small_encoder, data.frames, 1, "float16", progress=False)
+        rounded = policy.act_on_samples(data, index, e, prefix=half)
+    torch.testing.assert_close(from_prefix, whole, rtol=1e-5, atol=1e-5)
+    assert half.dtype == torch.float16
+    torch.testing.assert_close(rounded, whole, rtol=0, atol=5e-2)  # fp16 storage: close, not equal
+    with pytest.raises(ValueError, match="adapted_blocks must be in 1..2"):
+        AdaptersPolicy(AdaptersConfig(encoder="small-test", adapted_blocks=3), small_encoder)
+    with pytest.raises(ValueError, match="this config has none"):
+        AdaptersConfig(middle="none", adapted_blocks=1)
+
+
+def test_a_frozen_prefix_run_warms_up_then_trains_the_last_blocks(
+    data, small_encoder, tmp_path, monkeypatch
+):
+    from cortexmt.policies.adapters import configuration_adapters
+    from cortexmt.policies.adapters.training_adapters import AdaptersTrainer
+
+    monkeypatch.setitem(
+        configuration_adapters.PRESETS, "c-middle-c-top-last1", {"adapted_blocks": 1}
+    )
+    run = config(preset="c-middle-c-top-last1", warmup_epochs=1, middle_lr=1e-2)
+    trainer = AdaptersTrainer(run, data, tmp_path, small_encoder)
+    assert [g["lr"] for g in trainer.optimizer.param_groups] == [run.lr, 1e-2]
+    trainer.train_epoch(progress=False)
+    assert trainer._prefix is None and all(a.is_identity for a in trainer.policy.middle)
+    trainer.train_epoch(progress=False)
+    assert trainer._cache is None and trainer._prefix.shape[1] == 5  # the warm-up cache freed
+    assert not any(a.is_identity for a in trainer.policy.middle)
+    trainer.save()
+    resumed = AdaptersTrainer(run, data, tmp_path, small_encoder)
+    assert resumed.resume() and resumed.epoch == 2
+    for key, value in trainer.policy.trainable_state_dict().items():
+        assert torch.equal(value, resumed.policy.trainable_state_dict()[key]), key

@@ -29,6 +29,8 @@ ADAPTERS_ONLY = {
     "--steps-per-epoch": "steps_per_epoch",
     "--init-from": "init_from",
     "--task-weighting": "task_weighting",
+    "--middle-lr": "middle_lr",
+    "--prefix-dtype": "prefix_dtype",
 }
 SHARED = {
     "--epochs": "epochs",
@@ -44,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     from cortexmt.policies.adapters.configuration_adapters import PRESETS
     from cortexmt.policies.encoders import shipped_encoders
     from cortexmt.policies.imitation.batches import TASK_WEIGHTINGS
+    from cortexmt.policies.imitation.features import PREFIX_DTYPES
 
     parser = argparse.ArgumentParser(
         prog="cortexmt-train",
@@ -59,6 +62,15 @@ def build_parser() -> argparse.ArgumentParser:
     for flag in numbers:
         parser.add_argument(flag, type=int, default=None)
     parser.add_argument("--lr", type=float, default=None)
+    parser.add_argument(
+        "--middle-lr", type=float, default=None, help="the middle adapters' rate (default --lr)"
+    )
+    parser.add_argument(
+        "--prefix-dtype",
+        default=None,
+        choices=tuple(PREFIX_DTYPES),
+        help="storage of the cached frozen-prefix tokens (presets ...-lastK)",
+    )
     parser.add_argument(
         "--encoder", default=None, choices=shipped_encoders(), help="a shipped frozen encoder"
     )

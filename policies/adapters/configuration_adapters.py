@@ -15,6 +15,7 @@ from typing import Any
 
 from cortexmt.catalogue import known_task_names
 from cortexmt.policies.imitation.batches import TASK_WEIGHTINGS
+from cortexmt.policies.imitation.features import PREFIX_DTYPES
 
 #: How an adapter stage is used: absent, present but blind to the task, task-conditioned.
 CONDITIONING = ("none", "nc", "c")
@@ -38,8 +39,17 @@ class AdaptersConfig:
     #: from the frozen encoder's own features. A deviation from the official code, which
     #: initialises them at random; see the README's reference-agent section.
     zero_init_middle: bool = True
+    #: Middle adapters after the last ``adapted_blocks`` blocks only (``None``: after every
+    #: block, the paper). The blocks before them never see the task, so training caches
+    #: their output tokens once and runs only the adapted part of the network.
+    adapted_blocks: int | None = None
 
     def __post_init__(self) -> None:
+        if self.adapted_blocks is not None:
+            if self.middle == "none":
+                raise ValueError("adapted_blocks places middle adapters; this config has none")
+            if self.adapted_blocks < 1:
+                raise ValueError(f"adapted_blocks must be >= 1, got {self.adapted_blocks}")
         for stage in ("middle", "top"):
             value = getattr(self, stage)
             if value not in CONDITIONING:
@@ -82,6 +92,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     "policy-without-e": {"condition_policy": False},  # appendix: policy blind to e
     "cls": {"representation": "cls"},  # appendix: CLS token instead of aggregation
     "c-top-only": {"middle": "none", "top": "c"},  # appendix: top adapter alone
+    # Row (f) with middle adapters in the last k blocks only (the first 12 - k are cached).
+    **{f"c-middle-c-top-last{k}": {"adapted_blocks": k} for k in (2, 4, 8)},
 }
 #: The paper's scale: VC-1 ViT-B/16 at 224 px and 1024-d task embeddings.
 PAPER_SCALE = {"encoder": "vc1-vitb", "embedding_dim": 1024}
@@ -122,8 +134,19 @@ class AdaptersTrainConfig:
     #: How often each task is drawn (:data:`TASK_WEIGHTINGS`): ``length`` (in proportion to
     #: its samples), ``sqrt`` (to the square root of that count) or ``uniform``.
     task_weighting: str = "length"
+    #: Learning rate of the middle adapters (``None``: ``lr``), a parameter group of its own.
+    middle_lr: float | None = None
+    #: Storage of the cached tokens of the frozen blocks before the first adapted one (with
+    #: ``adapted_blocks`` below the depth): ``float32``, ``float16`` or ``bfloat16``.
+    prefix_dtype: str = "float32"
 
     def __post_init__(self) -> None:
+        if self.prefix_dtype not in PREFIX_DTYPES:
+            raise ValueError(
+                f"prefix_dtype must be one of {tuple(PREFIX_DTYPES)}, got {self.prefix_dtype!r}"
+            )
+        if self.middle_lr is not None and self.middle_lr <= 0:
+            raise ValueError(f"middle_lr must be > 0, got {self.middle_lr}")
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; known: {', '.join(PRESETS)}")
         if self.task_weighting not in TASK_WEIGHTINGS:

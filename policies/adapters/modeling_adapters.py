@@ -74,10 +74,18 @@ class AdaptersPolicy(nn.Module):
         self.config, self.encoder = config, encoder
         width, e_dim = encoder.width, config.embedding_dim
         self.task_embedding = nn.Embedding(config.num_tasks, e_dim)
+        depth = encoder.config.depth
+        adapted = depth if config.adapted_blocks is None else config.adapted_blocks
+        if not 1 <= adapted <= depth:
+            raise ValueError(
+                f"adapted_blocks must be in 1..{depth} for {encoder.name}, got {adapted}"
+            )
+        #: The first block with an adapter after it; the blocks before see no task.
+        self.first_adapted = depth - adapted
         self.middle = (
             nn.ModuleList(
                 MiddleAdapter(width, e_dim if config.middle == "c" else 0, config.zero_init_middle)
-                for _ in range(encoder.config.depth)
+                for _ in range(adapted)
             )
             if config.middle != "none"
             else None
@@ -106,14 +114,23 @@ class AdaptersPolicy(nn.Module):
 
     def encode(self, images: torch.Tensor, embedding: torch.Tensor) -> EncoderOutput:
         """The frozen ViT's output with the middle adapters inserted after its blocks."""
+        return self.encoder(images, after_block=self._after_block(embedding))
+
+    def encode_from_prefix(self, tokens: torch.Tensor, embedding: torch.Tensor) -> EncoderOutput:
+        """The same output from the tokens entering block :attr:`first_adapted` (what the
+        frozen, task-blind prefix computes: cacheable)."""
+        return self.encoder.forward_from(tokens, self.first_adapted, self._after_block(embedding))
+
+    def _after_block(self, embedding: torch.Tensor):
+        if self.middle is None:
+            return None
         middle_e = embedding if self.config.middle == "c" else None
-        after_block = None
-        if self.middle is not None:
+        first, middle = self.first_adapted, self.middle
 
-            def after_block(index: int, tokens: torch.Tensor) -> torch.Tensor:
-                return self.middle[index](tokens, middle_e)
+        def after_block(index: int, tokens: torch.Tensor) -> torch.Tensor:
+            return middle[index - first](tokens, middle_e) if index >= first else tokens
 
-        return self.encoder(images, after_block=after_block)
+        return after_block
 
     def head(self, out: EncoderOutput, embedding: torch.Tensor) -> torch.Tensor:
         """Aggregation (or CLS) and top adapter: the encoder's output -> ``(F, width)``.
@@ -150,21 +167,29 @@ class AdaptersPolicy(nn.Module):
         return self.act_from_representations(reps, windows, proprio, embedding)
 
     def act_on_samples(
-        self, data, index, embedding: torch.Tensor, cache: EncoderOutput | None = None
+        self,
+        data,
+        index,
+        embedding: torch.Tensor,
+        cache: EncoderOutput | None = None,
+        prefix: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Actions for samples ``index`` of ``data`` (a DemoWindows) given each sample's
         embedding ``(B, d_e)``, encoding each distinct frame of the batch once with the
         embedding of a sample it belongs to. With ``cache`` (the encoder's output for every
         frame of ``data``, valid while the middle adapters are the identity) nothing is
-        encoded."""
+        encoded; with ``prefix`` (every frame's tokens entering block :attr:`first_adapted`)
+        only the adapted blocks run."""
         distinct, inverse, owner = distinct_frames(data.windows[index])
         frame_e = embedding[owner]
-        if cache is None:
+        rows = torch.from_numpy(distinct)
+        if cache is not None:
+            out = EncoderOutput(cls=cache.cls[rows], patches=cache.patches[rows])
+        elif prefix is not None:
+            out = self.encode_from_prefix(prefix[rows].float(), frame_e)
+        else:
             images = self.encoder.preprocessing(torch.from_numpy(data.frames[distinct]))
             out = self.encode(images, frame_e)
-        else:
-            rows = torch.from_numpy(distinct)
-            out = EncoderOutput(cls=cache.cls[rows], patches=cache.patches[rows])
         reps = self.head(out, frame_e)
         proprio = torch.from_numpy(data.proprio[index]).float()
         return self.act_from_representations(reps, inverse, proprio, embedding)

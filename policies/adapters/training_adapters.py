@@ -27,7 +27,7 @@ from cortexmt.policies.adapters.configuration_adapters import AdaptersTrainConfi
 from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
 from cortexmt.policies.encoders import EncoderOutput, make_encoder
 from cortexmt.policies.imitation.batches import ChunkSampler
-from cortexmt.policies.imitation.features import encode_frames_once
+from cortexmt.policies.imitation.features import encode_frames_once, encode_prefix_once
 from cortexmt.policies.imitation.objective import imitation_step
 from cortexmt.policies.imitation.policy_files import load_policy, save_policy
 from cortexmt.policies.imitation.training import (
@@ -62,20 +62,32 @@ def build_policy(config: AdaptersTrainConfig, encoder=None) -> AdaptersPolicy:
     return AdaptersPolicy(model_config, encoder)
 
 
+def parameter_groups(policy: AdaptersPolicy, config: AdaptersTrainConfig) -> list:
+    """The trained parameters, the middle adapters in a group of their own when
+    ``middle_lr`` is set (one group otherwise, in the model's order)."""
+    trained = [p for p in policy.parameters() if p.requires_grad]
+    if config.middle_lr is None or policy.middle is None:
+        return trained
+    middle = {id(p) for p in policy.middle.parameters()}
+    return [
+        {"params": [p for p in trained if id(p) not in middle]},
+        {"params": [p for p in trained if id(p) in middle], "lr": config.middle_lr},
+    ]
+
+
 class AdaptersTrainer:
     def __init__(self, config: AdaptersTrainConfig, data, workdir: Path, encoder=None) -> None:
         self.config, self.data, self.workdir = config, data, workdir
         workdir.mkdir(parents=True, exist_ok=True)
         self.embedding_rows = embedding_rows(config.tasks)
         self.policy = build_policy(config, encoder)
-        self.optimizer = torch.optim.Adam(
-            [p for p in self.policy.parameters() if p.requires_grad], lr=config.lr
-        )
+        self.optimizer = torch.optim.Adam(parameter_groups(self.policy, config), lr=config.lr)
         self.sampler = ChunkSampler(
             data.windows, config.chunk, data.task_positions, config.task_weighting
         )
         self.epoch = 0
         self._cache: EncoderOutput | None = None
+        self._prefix: torch.Tensor | None = None
         middle = self.policy.middle
         if config.warmup_epochs and middle and not all(a.is_identity for a in middle):
             raise TrainingError("warmup_epochs needs middle adapters that start as the identity")
@@ -104,6 +116,21 @@ class AdaptersTrainer:
                 self.policy.encoder, self.data.frames, progress=progress
             )
         return self._cache
+
+    def prefix(self, progress: bool = True) -> torch.Tensor | None:
+        """The cached tokens entering the first adapted block, once the middle adapters
+        train and some blocks before them are frozen (``adapted_blocks`` below the depth)."""
+        if self.uses_cache() or self.policy.first_adapted == 0:
+            return None
+        if self._prefix is None:
+            self._prefix = encode_prefix_once(
+                self.policy.encoder,
+                self.data.frames,
+                self.policy.first_adapted,
+                self.config.prefix_dtype,
+                progress=progress,
+            )
+        return self._prefix
 
     @property
     def steps_per_epoch(self) -> int:
@@ -154,6 +181,7 @@ class AdaptersTrainer:
         from tqdm import tqdm
 
         cache = self.cache(progress)
+        prefix = self.prefix(progress)
         self.policy.train()
         losses = []
         steps = self.steps_per_epoch
@@ -167,7 +195,7 @@ class AdaptersTrainer:
             index = self.sampler.batch(self.config.batch_size, generator)
             tasks = torch.from_numpy(self.embedding_rows[self.data.task_positions[index]])
             embedding = self.policy.task_embedding(tasks)
-            predicted = self.policy.act_on_samples(self.data, index, embedding, cache)
+            predicted = self.policy.act_on_samples(self.data, index, embedding, cache, prefix)
             losses.append(imitation_step(self.optimizer, predicted, self.data, index))
         self.epoch += 1
         return float(np.mean(losses))

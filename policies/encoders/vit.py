@@ -181,9 +181,26 @@ class FrozenViT(nn.Module):
         images: torch.Tensor,
         after_block: Callable[[int, torch.Tensor], torch.Tensor] | None = None,
     ) -> EncoderOutput:
+        return self.forward_from(self.embed(images), 0, after_block)
+
+    def tokens_entering(self, images: torch.Tensor, block: int) -> torch.Tensor:
+        """Preprocessed images -> the tokens entering block ``block`` (nothing inserted):
+        what a frozen prefix of the network computes, cacheable for a whole dataset."""
         tokens = self.embed(images)
-        for index, block in enumerate(self.blocks):
-            tokens = block(tokens)
+        for prefix_block in list(self.blocks)[:block]:
+            tokens = prefix_block(tokens)
+        return tokens
+
+    def forward_from(
+        self,
+        tokens: torch.Tensor,
+        block: int,
+        after_block: Callable[[int, torch.Tensor], torch.Tensor] | None = None,
+    ) -> EncoderOutput:
+        """The rest of the network from the tokens entering block ``block``; ``after_block(i,
+        tokens)`` (block indices of the whole network) feeds its result to the next block."""
+        for index, later_block in enumerate(list(self.blocks)[block:], start=block):
+            tokens = later_block(tokens)
             if after_block is not None:
                 tokens = after_block(index, tokens)
         return self.finish(tokens)

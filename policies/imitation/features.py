@@ -43,6 +43,33 @@ def encode_frames_once(
     return cache
 
 
+#: Storage types of a cached frozen prefix (its tokens are computed in fp32 either way).
+PREFIX_DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+
+
+@torch.no_grad()
+def encode_prefix_once(
+    encoder: FrozenViT,
+    frames: np.ndarray,
+    block: int,
+    dtype: str = "float32",
+    batch: int = 256,
+    progress: bool = True,
+) -> torch.Tensor:
+    """Every frame's tokens entering block ``block`` ``(N, tokens, width)``, stored as
+    ``dtype``: the frozen blocks before the first adapted one never see the task, so a
+    training step starts from these and runs only the adapted blocks."""
+    from tqdm import tqdm
+
+    tokens = encoder.config.num_patches + 1  # CLS first
+    cache = torch.empty(len(frames), tokens, encoder.width, dtype=PREFIX_DTYPES[dtype])
+    desc = f"caching the tokens entering block {block}" if progress else None
+    for start in tqdm(range(0, len(frames), batch), desc=desc, disable=desc is None):
+        images = encoder.preprocessing(torch.from_numpy(frames[start : start + batch]))
+        cache[start : start + len(images)] = encoder.tokens_entering(images, block)
+    return cache
+
+
 class FrameHistory:
     def __init__(self) -> None:
         self.reset()
