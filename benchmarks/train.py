@@ -71,26 +71,28 @@ def training_step(policy, optimiser, data, forward, index, rows) -> float:
 
 def interleaved_samples_per_second(runs, data, batches, rows) -> list[float]:
     """Samples/s of each ``(policy, forward)``, alternating them batch by batch so that load
-    from other processes on a shared machine falls on all alike (ratios are what is reported)."""
+    from other processes on a shared machine falls on all alike (ratios are what is reported).
+    ``batches``: one list for all runs, or a list per run (e.g. of other chunk lengths)."""
+    per_run = batches if isinstance(batches[0], list) else [batches] * len(runs)
     optimisers = [
         torch.optim.Adam([p for p in policy.parameters() if p.requires_grad], lr=1e-4)
         for policy, _ in runs
     ]
-    for (policy, forward), optimiser in zip(runs, optimisers, strict=True):  # warm-up
-        policy.train()
-        training_step(policy, optimiser, data, forward, batches[0], rows)
+    for (policy, forward), optimiser, own in zip(runs, optimisers, per_run, strict=True):
+        policy.train()  # and a warm-up step
+        training_step(policy, optimiser, data, forward, own[0], rows)
     seconds = [0.0] * len(runs)
-    for index in batches[1:]:
+    for step in range(1, len(per_run[0])):
         for i, ((policy, forward), optimiser) in enumerate(zip(runs, optimisers, strict=True)):
-            seconds[i] += training_step(policy, optimiser, data, forward, index, rows)
-    samples = sum(len(b) for b in batches[1:])
-    return [samples / s for s in seconds]
+            seconds[i] += training_step(policy, optimiser, data, forward, per_run[i][step], rows)
+    return [sum(len(b) for b in own[1:]) / s for own, s in zip(per_run, seconds, strict=True)]
 
 
-def full_steps_by_adapted_blocks(data, batches, rows, encoder, adapted: list[int]) -> None:
+def full_steps_by_adapted_blocks(data, batches, rows, encoder, adapted, chunks) -> None:
     """Full steps (middle adapters training) with adapters in the last k blocks, the blocks
-    before read from the cached prefix: samples/s against k, one interleaved run."""
-    runs, sizes = [], []
+    before read from the cached prefix: samples/s against k (and against the chunk length,
+    which sets how many distinct frames go through the adapted blocks), one interleaved run."""
+    runs, sizes, labels, run_batches = [], [], [], []
     for k in adapted:
         preset = "c-middle-c-top" if k == encoder.config.depth else f"c-middle-c-top-last{k}"
         config = AdaptersTrainConfig(tasks=known_task_names(), preset=preset)
@@ -104,12 +106,17 @@ def full_steps_by_adapted_blocks(data, batches, rows, encoder, adapted: list[int
             e = policy.task_embedding(torch.from_numpy(rows[data.task_positions[index]]))
             return policy.act_on_samples(data, index, e, prefix=prefix)
 
-        runs.append((policy, forward))
-    rates = interleaved_samples_per_second(runs, data, batches, rows)
-    print("\n| middle adapters in the last k blocks | full-step samples/s | cost vs k = 12 |")
-    print("|---|---|---|")
-    for k, rate in zip(adapted, rates, strict=True):
-        print(f"| {k} | {rate:.1f} | {rates[0] / rate:.2f} |")
+        for chunk in chunks:
+            runs.append((policy, forward))
+            labels.append((k, chunk))
+            run_batches.append(batches[chunk])
+    rates = interleaved_samples_per_second(runs, data, run_batches, rows)
+    print(
+        "\n| middle adapters in the last k blocks | chunk | full-step samples/s | cost vs first |"
+    )
+    print("|---|---|---|---|")
+    for (k, chunk), rate in zip(labels, rates, strict=True):
+        print(f"| {k} | {chunk} | {rate:.1f} | {rates[0] / rate:.2f} |")
     if sizes:
         print(
             f"cached prefix: {sizes[0] / 1024:.1f} KiB per frame in fp32 (half in fp16), "
@@ -128,6 +135,13 @@ def main() -> None:
         nargs="*",
         default=[12, 8, 4, 2],
         help="full-step cost against k (the first is the reference; none: skip)",
+    )
+    parser.add_argument(
+        "--full-step-chunks",
+        type=int,
+        nargs="*",
+        default=None,
+        help="chunk lengths of the full steps against k (default: --chunk)",
     )
     args = parser.parse_args()
     tasks = known_task_names()
@@ -161,7 +175,17 @@ def main() -> None:
     print(f"| cached encoder outputs (warm-up) | {cached:.1f} |")
     print(f"\nshared / stacked: {shared / stacked:.2f}x; cached / shared: {cached / shared:.1f}x")
     if args.adapted_blocks:
-        full_steps_by_adapted_blocks(data, batches, rows, policy.encoder, args.adapted_blocks)
+        chunks = args.full_step_chunks or [args.chunk]
+        by_chunk = {}
+        for chunk in chunks:
+            chunk_sampler = ChunkSampler(data.windows, chunk)
+            chunk_generator = np.random.default_rng(0)
+            by_chunk[chunk] = [
+                chunk_sampler.batch(args.batch, chunk_generator) for _ in range(args.steps + 1)
+            ]
+        full_steps_by_adapted_blocks(
+            data, by_chunk, rows, policy.encoder, args.adapted_blocks, chunks
+        )
         peak_gb = peak_rss_gb()
     print(f"peak memory {peak_gb:.2f} GB")
 
