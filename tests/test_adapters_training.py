@@ -268,3 +268,21 @@ def test_a_frozen_prefix_run_warms_up_then_trains_the_last_blocks(
     assert resumed.resume() and resumed.epoch == 2
     for key, value in trainer.policy.trainable_state_dict().items():
         assert torch.equal(value, resumed.policy.trainable_state_dict()[key]), key
+
+
+def test_cached_epochs_draw_iid_samples_and_encoded_ones_share_frames(
+    data, small_encoder, tmp_path
+):
+    from cortexmt.policies.adapters.configuration_adapters import ENCODED_CHUNK
+    from cortexmt.policies.adapters.training_adapters import AdaptersTrainer
+
+    trainer = AdaptersTrainer(config(chunk=None), data, tmp_path, small_encoder)
+    assert trainer.samplers[True].chunk == 1 and trainer.samplers[False].chunk == ENCODED_CHUNK
+    assert len(trainer.samplers[True].starts) == len(data)  # every sample can start a run
+    # A run begun with an explicit chunk keeps it when the rerun leaves it unset.
+    begun = AdaptersTrainer(config(chunk=4, epochs=1), data, tmp_path / "old", small_encoder)
+    begun.train_epoch(progress=False)
+    begun.save()
+    again = AdaptersTrainer(config(chunk=None), data, tmp_path / "old", small_encoder)
+    assert again.resume() and again.config.chunk == 4
+    assert again.samplers[True].chunk == again.samplers[False].chunk == 4

@@ -105,6 +105,11 @@ def preset(name: str, **overrides: Any) -> AdaptersConfig:
     return AdaptersConfig(**{**PRESETS[name], **overrides})
 
 
+#: Chunk of the steps that encode frames when none is asked for: at batch 64 it keeps 95-98 %
+#: of chunk 16's samples/s (benchmarks/results/train.md) with twice the runs per batch.
+ENCODED_CHUNK = 8
+
+
 @dataclass(frozen=True)
 class AdaptersTrainConfig:
     """One behaviour-cloning run of the adapter policy (``cortexmt-train --agent adapters``)."""
@@ -113,8 +118,10 @@ class AdaptersTrainConfig:
     tasks: tuple[str, ...] = field(default_factory=known_task_names)
     epochs: int = 6
     batch_size: int = 64
-    #: Consecutive samples per run inside a batch (they share frames).
-    chunk: int = 16
+    #: Consecutive samples per run inside a batch (they share frames). ``None``: i.i.d.
+    #: samples (1) in epochs that read cached encoder outputs, where sharing buys nothing,
+    #: and :data:`ENCODED_CHUNK` where frames go through blocks. A number: every epoch.
+    chunk: int | None = None
     lr: float = 3e-4
     seed: int = 0
     val_every: int = 2
@@ -153,15 +160,24 @@ class AdaptersTrainConfig:
             raise ValueError(
                 f"task_weighting must be one of {TASK_WEIGHTINGS}, got {self.task_weighting!r}"
             )
-        for name in ("epochs", "batch_size", "chunk", "val_every", "val_episodes"):
+        for name in ("epochs", "batch_size", "val_every", "val_episodes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.batch_size % self.chunk:
+        if self.chunk is not None and self.chunk < 1:
+            raise ValueError(f"chunk must be >= 1, got {self.chunk}")
+        if self.batch_size % self.encoded_chunk():
             raise ValueError(
-                f"batch_size must be a multiple of chunk, got {self.batch_size} and {self.chunk}"
+                f"batch_size must be a multiple of chunk, got {self.batch_size} and "
+                f"{self.encoded_chunk()}"
             )
         if self.warmup_epochs < 0:
             raise ValueError(f"warmup_epochs must be >= 0, got {self.warmup_epochs}")
+
+    def cached_chunk(self) -> int:
+        return self.chunk or 1
+
+    def encoded_chunk(self) -> int:
+        return self.chunk or ENCODED_CHUNK
 
     def model_config(self) -> AdaptersConfig:
         return preset(self.preset, **({"encoder": self.encoder} if self.encoder else {}))

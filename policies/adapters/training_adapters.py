@@ -1,8 +1,10 @@
 """Behaviour cloning of the multi-task adapter policy (``cortexmt-train --agent adapters``).
 
-Batches are made of short runs of consecutive samples (``chunk``): where frames are encoded,
-neighbours share two of their three frames, so each distinct frame of a batch is encoded
-once (:meth:`AdaptersPolicy.act_on_samples`). While the encoder's outputs are fixed (no
+Where frames are encoded, batches are short runs of consecutive samples (``chunk``, 8 by
+default): neighbours share two of their three frames, so each distinct frame of a batch is
+encoded once (:meth:`AdaptersPolicy.act_on_samples`); where encoder outputs are cached,
+samples are i.i.d. by default (sharing buys nothing there, and runs of one episode narrow
+what the policy's BatchNorm normalises over). While the encoder's outputs are fixed (no
 middle adapter, or the warm-up that holds them at the identity) they are computed once for
 the whole dataset and steps read them. Randomness of step ``s`` in epoch ``k`` depends only
 on ``(seed, k, s)``; a checkpoint (weights, optimiser, epoch) is written after every epoch,
@@ -16,7 +18,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -82,15 +84,21 @@ class AdaptersTrainer:
         self.embedding_rows = embedding_rows(config.tasks)
         self.policy = build_policy(config, encoder)
         self.optimizer = torch.optim.Adam(parameter_groups(self.policy, config), lr=config.lr)
-        self.sampler = ChunkSampler(
-            data.windows, config.chunk, data.task_positions, config.task_weighting
-        )
+        self._make_samplers()
         self.epoch = 0
         self._cache: EncoderOutput | None = None
         self._prefix: torch.Tensor | None = None
         middle = self.policy.middle
         if config.warmup_epochs and middle and not all(a.is_identity for a in middle):
             raise TrainingError("warmup_epochs needs middle adapters that start as the identity")
+
+    def _make_samplers(self) -> None:
+        """One sampler for epochs on cached encoder outputs, one for epochs that encode."""
+        config, data = self.config, self.data
+        self.samplers = {
+            cached: ChunkSampler(data.windows, chunk, data.task_positions, config.task_weighting)
+            for cached, chunk in ((True, config.cached_chunk()), (False, config.encoded_chunk()))
+        }
 
     def _start_from(self, path: Path) -> None:
         policy, _ = load_policy(path, AdaptersPolicy, encoder=self.policy.encoder)
@@ -164,6 +172,11 @@ class AdaptersTrainer:
         if not self.state_path().exists():
             return False
         epoch, saved = saved_run(self.state_path())
+        if self.config.chunk is None and saved.get("chunk") is not None:
+            # A run started with a chunk (runs from before the default became per-epoch
+            # saved it) keeps it when the rerun leaves --chunk unset.
+            self.config = replace(self.config, chunk=saved["chunk"])
+            self._make_samplers()
         changed = changed_fields(asdict(self.config), saved, asdict(AdaptersTrainConfig()))
         if changed:
             raise TrainingError(
@@ -182,6 +195,7 @@ class AdaptersTrainer:
 
         cache = self.cache(progress)
         prefix = self.prefix(progress)
+        sampler = self.samplers[cache is not None]
         self.policy.train()
         losses = []
         steps = self.steps_per_epoch
@@ -192,7 +206,7 @@ class AdaptersTrainer:
             disable=not progress,
         ):
             generator = np.random.default_rng([self.config.seed, self.epoch, step])
-            index = self.sampler.batch(self.config.batch_size, generator)
+            index = sampler.batch(self.config.batch_size, generator)
             tasks = torch.from_numpy(self.embedding_rows[self.data.task_positions[index]])
             embedding = self.policy.task_embedding(tasks)
             predicted = self.policy.act_on_samples(self.data, index, embedding, cache, prefix)
