@@ -34,14 +34,14 @@ demo: venv
 	$(BIN)/cortexmt-tasks --render build/tasks.png
 
 test: venv
-	$(BIN)/ruff check cortexmt envs policies tests benchmarks
+	$(BIN)/ruff check cortexmt envs policies tests benchmarks examples
 	$(BIN)/cortexmt-leaderboard validate
 	$(BIN)/cortexmt-leaderboard render --check
 	$(BIN)/pytest -q
 
 # While working: everything but the end-to-end checks marked slow (CI runs `make test`).
 test-fast: venv
-	$(BIN)/ruff check cortexmt envs policies tests benchmarks
+	$(BIN)/ruff check cortexmt envs policies tests benchmarks examples
 	$(BIN)/pytest -q -m "not slow"
 
 bench: venv

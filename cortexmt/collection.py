@@ -258,20 +258,22 @@ def _write_minari(
         for i, e in enumerate(episodes)
     ]
     commit = git_commit()
-    description = json.dumps(
-        {
-            "task": spec.name,
-            "env_id": spec.env_id,
-            "expert": "expert (privileged)",
-            "seeds": [int(e["seed"]) for e in episodes],
-            "image_size": image_size,
-            "render": vars(spec.render),
-            "action_mask": list(spec.action_mask),
-            "commit": commit,
-            "command": command,
-        },
-        sort_keys=True,
-    )
+    record = {
+        "task": spec.name,
+        "env_id": spec.env_id,
+        "expert": "expert (privileged)",
+        "seeds": [int(e["seed"]) for e in episodes],
+        "image_size": image_size,
+        "render": vars(spec.render),
+        "action_mask": [bool(x) for x in spec.action_mask],
+        "action_dim": spec.action_dim,
+        "horizon": spec.horizon,
+        "frames": "one frame per step, the newest of the stack agents see; "
+        "cortexmt.datasets.stack_frames rebuilds the 3-frame stacks",
+        "commit": commit,
+        "command": command,
+    }
+    description = json.dumps(record, sort_keys=True)
     target.parent.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=".building-", dir=target.parent))
     previous = os.environ.get("MINARI_DATASETS_PATH")
@@ -297,7 +299,7 @@ def _write_minari(
                 jpeg_encoding=False,  # lossless: agents train on the frames they are scored on
             )
         built = scratch / dataset_id(spec.name, image_size)
-        compress_frames(built / "data")
+        compress_frames(built / "data", cortexmt_metadata=record)
         if target.exists():  # growing: the old dataset is set aside (and removed with scratch)
             os.replace(target, scratch / "replaced")
         os.replace(built, target)
@@ -309,8 +311,12 @@ def _write_minari(
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def compress_frames(data_dir: Path, level: int = 1) -> None:
-    """Rewrites Minari's HDF5 file with gzip-compressed (lossless) frames, one chunk a frame.
+def compress_frames(
+    data_dir: Path, level: int = 1, cortexmt_metadata: dict[str, Any] | None = None
+) -> None:
+    """Rewrites Minari's HDF5 file with gzip-compressed (lossless) frames, one chunk a frame,
+    and adds ``cortexmt_metadata`` to Minari's metadata as a structured ``cortexmt`` entry
+    (``dataset.storage.metadata["cortexmt"]``: seeds, action mask, task spec fields).
 
     Minari writes frames uncompressed; MetaWorld frames shrink ~2.5x at level 1 and any
     HDF5 reader, Minari's included, decompresses them transparently.
@@ -342,6 +348,8 @@ def compress_frames(data_dir: Path, level: int = 1) -> None:
     metadata = json.loads(metadata_file.read_text())
     size = sum(p.stat().st_size for p in data_dir.glob("**/*") if p.is_file())
     metadata["dataset_size"] = round(size / 1e6, 1)  # Minari's own unit: MB
+    if cortexmt_metadata is not None:
+        metadata["cortexmt"] = cortexmt_metadata
     metadata_file.write_text(json.dumps(metadata))
 
 

@@ -10,6 +10,7 @@ is loaded (:class:`DemoWindows`), never stored.
 from __future__ import annotations
 
 import hashlib
+import os
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
@@ -32,8 +33,14 @@ def dataset_id(task: str, image_size: int = DEFAULT_IMAGE_SIZE) -> str:
     return f"cortexmt/{get_task(task).name}/expert-{image_size}px-v0"
 
 
+def datasets_root(home: Path | None = None) -> Path:
+    """Where the datasets live: ``$CORTEXMT_HOME/datasets`` (what ``MINARI_DATASETS_PATH``
+    must name for ``minari.load_dataset`` to find them)."""
+    return (home or cortexmt_home()) / "datasets"
+
+
 def dataset_dir(task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None) -> Path:
-    return (home or cortexmt_home()) / "datasets" / dataset_id(task, image_size)
+    return datasets_root(home) / dataset_id(task, image_size)
 
 
 def check_demo_count(count: int) -> None:
@@ -81,6 +88,43 @@ def load_episodes(
     return episodes
 
 
+def frame_windows(steps: int) -> np.ndarray:
+    """``(steps, 3)``: the frames (rows of an episode's ``frames``) of the stack an agent
+    sees before its action at each step, oldest first, the first frame repeated at the start."""
+    t = np.arange(steps)
+    return np.maximum(t[:, None] + np.arange(1 - FRAME_STACK, 1)[None, :], 0)
+
+
+def stack_frames(frames: np.ndarray) -> np.ndarray:
+    """An episode's stored frames ``(T + 1, H, W, 3)`` -> the observations' 3-frame stacks
+    ``(T + 1, 3, H, W, 3)`` (step t: frames t-2, t-1, t; the first repeated at the start),
+    e.g. for episodes read with ``minari``."""
+    return frames[frame_windows(len(frames))]
+
+
+def minari_dataset(task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None):
+    """The task's dataset as a ``minari.MinariDataset``, found where CortexMT keeps it
+    (Minari itself looks in ``$MINARI_DATASETS_PATH``, default ``~/.minari/datasets``: set it
+    to ``$CORTEXMT_HOME/datasets`` to use ``minari.load_dataset`` directly)."""
+    import minari
+
+    root = dataset_dir(task, image_size, home)
+    if not root.exists():
+        raise DatasetError(
+            f"no dataset for {task} at {image_size}px ({root} is missing); build it with "
+            f"`cortexmt-collect --tasks {get_task(task).name} --image-size {image_size}`"
+        )
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(datasets_root(home))
+    try:
+        return minari.load_dataset(dataset_id(task, image_size))
+    finally:
+        if previous is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = previous
+
+
 def content_digest(episodes: Iterable[dict[str, np.ndarray]]) -> str:
     """A hash of every array of every episode: equal digests, identical datasets."""
     digest = hashlib.sha256()
@@ -122,9 +166,7 @@ class DemoWindows:
             spec = get_task(task)
             for episode in task_episodes:
                 steps = len(episode["actions"])
-                t = np.arange(steps)
-                offsets = np.arange(1 - FRAME_STACK, 1)
-                windows.append(offset + np.maximum(t[:, None] + offsets[None, :], 0))
+                windows.append(offset + frame_windows(steps))
                 proprio.append(episode["proprio"][:steps])
                 actions.append(episode["actions"])
                 masks.append(np.tile(np.asarray(spec.action_mask), (steps, 1)))

@@ -13,6 +13,7 @@ import json
 import os
 import platform
 import sys
+import tempfile
 import time
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -286,14 +287,35 @@ def share_cores(threads: int, exact: bool = False) -> None:
         torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 
-def evaluate(config: EvalConfig, out: str | Path, progress: bool = True) -> dict[str, Any]:
-    """Runs (or resumes) an evaluation and writes its results file; returns the results."""
+def evaluate(
+    config: EvalConfig, out: str | Path | None, progress: bool = True, agent: Agent | None = None
+) -> dict[str, Any]:
+    """Runs (or resumes) an evaluation and writes its results file; returns the results.
+
+    ``out=None``: nothing is kept (journal and adaptations live in a temporary folder for the
+    run). ``agent``: an instance to score instead of loading ``config.agent`` by name; it
+    lives in this process, so ``config.workers`` must be 1.
+    """
+    if out is None:
+        with tempfile.TemporaryDirectory(prefix="cortexmt-eval-") as scratch:
+            return _evaluate(config, Path(scratch) / "results.json", progress, agent, keep=False)
+    return _evaluate(config, Path(out), progress, agent, keep=True)
+
+
+def _evaluate(
+    config: EvalConfig, out: Path, progress: bool, agent: Agent | None, keep: bool
+) -> dict[str, Any]:
     from tqdm import tqdm
 
-    out = Path(out)
+    if agent is not None and config.workers != 1:
+        raise ValueError(
+            f"an Agent object is scored in this process: workers must be 1, got {config.workers}"
+            " (register the agent to fan out over processes)"
+        )
     journal = Journal(out.with_name(out.name + ".partial.jsonl"), config.fingerprint()).open()
     # Fail early on a bad name or option; in-process batches reuse this instance.
-    agent = load_agent(config.agent, config.checkpoint, **dict(config.agent_options))
+    if agent is None:
+        agent = load_agent(config.agent, config.checkpoint, **dict(config.agent_options))
     _AGENTS.clear()
     _AGENTS[(config.agent, config.checkpoint, config.agent_options)] = agent
     adaptation = None
@@ -323,11 +345,52 @@ def evaluate(config: EvalConfig, out: str | Path, progress: bool = True) -> dict
     )
     if adaptation is not None:
         results["adaptation"] = adaptation
-    write_atomically(
-        out, lambda temporary: Path(temporary).write_text(json.dumps(results, indent=1) + "\n")
-    )
+    if keep:
+        text = json.dumps(results, indent=1) + "\n"
+        write_atomically(out, lambda temporary: Path(temporary).write_text(text))
     journal.path.unlink()
     return results
+
+
+def evaluate_agent(
+    agent: Agent | str,
+    tasks: str | Sequence[str] = "known",
+    split: str = "test",
+    episodes: int = 10,
+    out: str | Path | None = None,
+    *,
+    checkpoint: str | None = None,
+    workers: int = 1,
+    progress: bool = False,
+    **options: Any,
+) -> dict[str, Any]:
+    """Scores ``agent`` (an :class:`Agent` object, or a registered name) from Python; returns
+    the results (the schema ``cortexmt-eval`` writes) and writes them to ``out`` only if
+    given. ``tasks``: as ``--tasks`` takes them (``known``, ``unknown``, a benchmark, names);
+    ``options``: the rest of :class:`EvalConfig` (``batch_size``, ``image_size``,
+    ``threads``, ``fewshot_demos``, ``adapt``, ``agent_options``, ...).
+
+        results = cortexmt.evaluate(MyAgent(), tasks=["dmc-reacher-easy"], episodes=2)
+        results["aggregates"]["tasks_avg"]
+    """
+    names = [tasks] if isinstance(tasks, str) else list(tasks)
+    resolved = tuple(spec.name for spec in CATALOGUE.resolve(names))
+    instance = None if isinstance(agent, str) else agent
+    if instance is not None and not isinstance(instance, Agent):
+        raise TypeError(
+            f"agent must be an Agent object or a registered name, got {type(agent).__name__}"
+        )
+    name = agent if isinstance(agent, str) else type(agent).__name__
+    config = EvalConfig(
+        agent=name,
+        tasks=resolved,
+        split=split,
+        episodes=episodes,
+        checkpoint=checkpoint,
+        workers=workers,
+        **options,
+    )
+    return evaluate(config, out, progress=progress, agent=instance)
 
 
 def _results(config: EvalConfig, agent: Agent, batches, wall_time: float) -> dict[str, Any]:

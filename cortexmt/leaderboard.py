@@ -1,6 +1,11 @@
 """Leaderboard tooling: check submissions, render the tables (charts: ``leaderboard_charts``),
 compare two runs on the same seeds.
 
+Rows are ranked by their headline aggregate (Tasks avg, few-shot mean), each given with its
+standard error over episodes and, from rliable (``cortexmt.metrics``), its stratified-bootstrap
+95 % interval and the interquartile mean. Without a folder named, the leaderboard is the one
+next to the package (``cortexmt/../leaderboard``), whatever the current folder.
+
 A submission is a results file from ``cortexmt-eval`` placed at
 ``leaderboard/submissions/<agent>/<run>.json``. Validation only reads JSON: nothing in a
 submission is ever imported or executed.
@@ -18,7 +23,15 @@ from typing import Any
 import numpy as np
 
 from cortexmt.catalogue import BENCHMARKS, CATALOGUE
-from cortexmt.metrics import aggregates, mean_and_standard_error, task_groups
+from cortexmt.metrics import (
+    BOOTSTRAP_REPS,
+    BOOTSTRAP_SEED,
+    Interval,
+    aggregates,
+    interval_estimates,
+    mean_and_standard_error,
+    task_groups,
+)
 
 TOLERANCE = 1e-6
 KNOWN = frozenset(s.name for s in CATALOGUE.select("known"))
@@ -139,6 +152,33 @@ def _check_numbers(path: Path, data: dict[str, Any]) -> None:
             )
 
 
+class LeaderboardNotFound(FileNotFoundError):
+    """No leaderboard folder where one was looked for; the message says where."""
+
+
+#: The checkout's leaderboard folder, next to the package: ``cortexmt/../leaderboard``.
+PACKAGE_LEADERBOARD = Path(__file__).resolve().parent.parent / "leaderboard"
+
+
+def find_root(root: Path | None = None) -> Path:
+    """The leaderboard folder: ``root`` when given, else the one next to the installed
+    package (a checkout installed in place), whatever the current folder. A leaderboard
+    folder holds ``schema.json`` (and ``submissions/<agent>/<run>.json``)."""
+    candidate = PACKAGE_LEADERBOARD if root is None else Path(root)
+    if (candidate / "schema.json").is_file():
+        return candidate
+    if root is None:
+        raise LeaderboardNotFound(
+            f"no leaderboard folder next to the cortexmt package (looked for "
+            f"{candidate / 'schema.json'}; a copy installed outside a checkout has none): "
+            "pass --root DIR, the leaderboard folder of a CortexMT checkout"
+        )
+    raise LeaderboardNotFound(
+        f"{candidate} is not a leaderboard folder: it has no schema.json "
+        "(--root names the folder that holds schema.json and submissions/)"
+    )
+
+
 def submissions(root: Path) -> list[Path]:
     return sorted((root / "submissions").glob("*/*.json"))
 
@@ -165,10 +205,36 @@ def _episode_scores(s: Submission, names: Iterable[str]) -> dict[str, list[float
     return {name: [e["score"] for e in s.data["tasks"][name]["episodes"]] for name in names}
 
 
-def _headline(s: Submission, key: str) -> str:
-    """The run's aggregate ``key`` in bold, with its standard error over episodes."""
-    _, error = mean_and_standard_error(_episode_scores(s, task_groups()[key]))
-    return f"**{_cell(s.data['aggregates'].get(key))}**{_spread(error)}"
+@dataclass(frozen=True)
+class RowStatistics:
+    """A row's headline aggregate: the mean over tasks with its standard error over episodes,
+    and rliable's stratified-bootstrap interval of that mean and interquartile mean."""
+
+    mean: float
+    error: float | None
+    mean_interval: Interval
+    iqm: Interval
+
+
+def row_statistics(s: Submission, key: str) -> RowStatistics:
+    """The statistics of aggregate ``key`` (``tasks_avg``, ``few_shot_mean``) of a run."""
+    scores = _episode_scores(s, task_groups()[key])
+    mean, error = mean_and_standard_error(scores)
+    estimates = interval_estimates(scores)
+    return RowStatistics(mean, error, estimates["mean"], estimates["iqm"])
+
+
+def _bounds(interval: Interval) -> str:
+    return f"[{interval.low:.1f}, {interval.high:.1f}]"
+
+
+def _statistics_cells(s: Submission, key: str, statistics: RowStatistics) -> str:
+    """Headline ± standard error | its 95 % interval | IQM with its 95 % interval."""
+    return (
+        f"**{_cell(s.data['aggregates'].get(key))}**{_spread(statistics.error)} | "
+        f"{_bounds(statistics.mean_interval)} | "
+        f"{_cell(statistics.iqm.point)} {_bounds(statistics.iqm)}"
+    )
 
 
 def _plural(count, noun: str) -> str:
@@ -196,10 +262,92 @@ def _checkpoint_name(path: str) -> str:
     return f"{path.parent.name}/{path.stem}" if path.stem.startswith("epoch") else path.stem
 
 
+def ranked(entries: Iterable[Submission], key: str) -> list[Submission]:
+    """The runs that have aggregate ``key``, highest first; privileged agents (reference
+    rows, not entries) after every entry, ranked among themselves."""
+    return sorted(
+        (s for s in entries if key in s.data["aggregates"]),
+        key=lambda s: (s.data["privileged"], -s.data["aggregates"][key], s.data["agent"], s.run),
+    )
+
+
+def _ranks(rows: list[Submission], key: str) -> list[str]:
+    """``1``, ``2``, ... for entries (equal scores share a rank), ``†`` for privileged rows."""
+    ranks, previous = [], None
+    for position, s in enumerate(rows, start=1):
+        if s.data["privileged"]:
+            ranks.append("†")
+            continue
+        value = s.data["aggregates"][key]
+        if previous is None or value != previous[1]:
+            previous = (position, value)
+        ranks.append(str(previous[0]))
+    return ranks
+
+
+def headline_rows(rows: Iterable[Submission]) -> list[Submission]:
+    """The best run of each agent among ranked ``rows``: what the charts draw."""
+    seen: set[str] = set()
+    best = []
+    for s in rows:
+        if s.data["agent"] not in seen:
+            seen.add(s.data["agent"])
+            best.append(s)
+    return best
+
+
+def _run_link(s: Submission) -> str:
+    return f"[{s.run}](submissions/{s.data['agent']}/{s.path.name})"
+
+
+#: The charts ``render`` draws next to README.md.
+PER_TASK_CHART = "per_task.png"
+PROFILE_CHART = "performance_profile.png"
+#: The few-shot mean against the number of demos, drawn from the submissions themselves.
+DEMOS_CHART = "fewshot_demos.png"
+
+
+def _how_to_submit() -> list[str]:
+    return [
+        "## How to submit",
+        "",
+        "1. Evaluate your agent on the test split, on all 12 known tasks and/or all 15 unseen",
+        "   tasks, writing its results file straight into this folder: "
+        "`submissions/<agent>/<run>.json`,",
+        "   `<agent>` being the registered name the file records (`cortexmt-eval --list-agents`)",
+        "   and `<run>` any name that tells your runs apart.",
+        "",
+        "   ```bash",
+        "   cortexmt-eval --agent <agent> --tasks known --split test --episodes 10 \\",
+        "       --out leaderboard/submissions/<agent>/<run>.json",
+        "   # few-shot setting: --tasks unknown --fewshot-demos 5 --adapt <method>",
+        "   ```",
+        "",
+        "2. `cortexmt-leaderboard validate` checks every file here, reading JSON only (nothing",
+        "   in a submission is run): the schema; no NaN, malformed JSON or duplicate key; all 12",
+        "   known and/or all 15 unseen tasks, each with `episodes_per_task` episodes on seeds",
+        "   `first_seed`+i in order; the folder matching the `agent` field; and every task's",
+        "   mean, std and success rate and every aggregate recomputing from the per-episode",
+        "   scores.",
+        "3. `cortexmt-leaderboard render` rewrites this README and its charts from the",
+        "   submissions (`render --check` fails when README.md is stale). Submit the results",
+        "   file with the regenerated README.md and charts; results files are never edited.",
+        "4. `cortexmt-leaderboard compare A.json B.json` sets two results files on the same",
+        "   seeds side by side, with A - B and the paired standard error of that difference",
+        "   per benchmark and overall: a gap within about two paired errors tells nothing. Any",
+        "   two `cortexmt-eval` outputs can be compared, in this folder or not.",
+        "",
+        "The three commands work from any folder: they find this one next to the installed",
+        "`cortexmt` package (a checkout installed with `pip install -e .`); `--root DIR` names",
+        "another leaderboard folder. An agent that reads simulator state declares itself",
+        "privileged: its rows are listed as references (†) after the ranked entries.",
+    ]
+
+
 def render_readme(entries: Iterable[Submission]) -> str:
-    entries = sorted(entries, key=lambda s: (s.data["privileged"], s.data["agent"], s.run))
-    known = [s for s in entries if set(s.data["tasks"]) >= KNOWN]
-    few_shot = sorted((s for s in entries if set(s.data["tasks"]) >= UNKNOWN), key=_few_shot_order)
+    entries = list(entries)
+    known = ranked((s for s in entries if set(s.data["tasks"]) >= KNOWN), "tasks_avg")
+    few_shot = ranked((s for s in entries if set(s.data["tasks"]) >= UNKNOWN), "few_shot_mean")
     lines = [
         "# CortexMT leaderboard",
         "",
@@ -207,40 +355,71 @@ def render_readme(entries: Iterable[Submission]) -> str:
         "",
         "Scores are 0-100 per task (DMC: return / 10; Adroit: success on more than 20 (pen) or",
         "25 (relocate) steps; MetaWorld: success at the last step), averaged over each run's",
-        "episodes. Validation episodes use reset seeds 400+i, test episodes 500+i.",
+        "episodes. Validation episodes use reset seeds 400+i, test episodes 500+i. Rows are",
+        "ranked by their headline score (Tasks avg; few-shot mean), highest first.",
         "**†** marks privileged agents, which read simulator state: their scores are upper",
-        "bounds for reference, not entries. Every row links to its results file, which records",
-        "the command, commit, seeds, per-episode scores and hardware. **±** is the standard",
-        "error of the mean over episodes (tasks' episodes taken as independent); two runs on",
-        "the same seeds are compared, with the paired error of their difference, by",
-        "`cortexmt-leaderboard compare A.json B.json`.",
+        "bounds for reference, not entries, listed after them. Every row links to its results",
+        "file, which records the command, commit, seeds, per-episode scores and hardware.",
+        "",
+        "- **±** is the standard error of the headline mean over episodes (tasks' episodes",
+        "  taken as independent, the tasks fixed); two runs on the same seeds are compared,",
+        "  with the paired error of their difference, by `cortexmt-leaderboard compare`.",
+        "- **95 % CI** is a stratified-bootstrap confidence interval of that mean over tasks",
+        "  and episodes ([rliable](https://github.com/google-research/rliable), "
+        f"{BOOTSTRAP_REPS} resamples,",
+        f"  seed {BOOTSTRAP_SEED}): each resample draws the tasks, then each task's episodes.",
+        "  It is wider than ±: it also counts how much the score owes to which tasks are in",
+        "  the suite.",
+        "- **IQM** is the interquartile mean of all the run's episode scores: the mean of",
+        "  their middle 50 %, the lowest and the highest quarter left out (rliable's robust",
+        "  aggregate, which a few outlying tasks or episodes do not move); it reads 0 where",
+        "  about three quarters of a run's episodes score 0. Its interval comes from the",
+        "  same resamples.",
+        "",
+        *_how_to_submit(),
         "",
         "## Known tasks (multi-task setting)",
         "",
-        "| agent | run | split | episodes/task | Adroit | DMC | MetaWorld | Benchmarks avg | "
-        "Tasks avg | hardware |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| # | agent | run | split | episodes/task | Adroit | DMC | MetaWorld | Benchmarks avg | "
+        "Tasks avg | 95 % CI | IQM (95 % CI) | hardware |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for s in known:
+    for rank, s in zip(_ranks(known, "tasks_avg"), known, strict=True):
         a, hw = s.data["aggregates"], s.data["hardware"]
         cells = " | ".join(_cell(a.get(b)) for b in BENCHMARKS)
+        statistics = _statistics_cells(s, "tasks_avg", row_statistics(s, "tasks_avg"))
         lines.append(
-            f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
+            f"| {rank} | {_agent_label(s)} | {_run_link(s)} | "
             f"{s.data['split']} | {s.data['episodes_per_task']} | {cells} | "
-            f"{_cell(a.get('benchmarks_avg'))} | {_headline(s, 'tasks_avg')} | "
+            f"{_cell(a.get('benchmarks_avg'))} | {statistics} | "
             f"{hw.get('cpus', '?')} CPUs, {_plural(hw.get('workers', '?'), 'worker')} |"
         )
     if not known:
-        lines.append("| (no submissions yet) | | | | | | | | | |")
+        lines.append("| | (no submissions yet) | | | | | | | | | | | |")
     lines += ["", "## Unseen tasks (few-shot setting)", ""] + _few_shot_tables(few_shot)
-    lines += ["", "## Per task", "", "![Per-task scores](per_task.png)", ""]
+    if known or few_shot:
+        lines += [
+            "",
+            "## Per task",
+            "",
+            f"![Per-task scores]({PER_TASK_CHART})",
+            "",
+            "*Each task's mean score with its standard error over episodes (error bars), one",
+            "panel per benchmark, for the best run of each agent in each table above (the",
+            "unseen tasks: the few-shot table's); privileged references in grey.*",
+            "",
+            "## Performance profiles",
+            "",
+            f"![Performance profiles]({PROFILE_CHART})",
+            "",
+            "*rliable's score distributions: the fraction of a run's episode scores (all its",
+            "tasks' episodes together) above each threshold τ, with stratified-bootstrap 95 %",
+            "bands (episodes resampled within each task), for the same runs as above: a curve",
+            "above another at every τ is better whatever score one asks for. Privileged",
+            "references in grey.*",
+        ]
+    lines.append("")
     return "\n".join(lines)
-
-
-def _few_shot_order(s: Submission) -> tuple:
-    """Privileged last, then by agent, method and number of demos (a sweep reads in order)."""
-    adaptation = s.data.get("adaptation") or {"method": "", "demos": 0}
-    return (s.data["privileged"], s.data["agent"], adaptation["method"], adaptation["demos"], s.run)
 
 
 def _adaptation_label(s: Submission) -> str:
@@ -262,23 +441,28 @@ def _adaptation_seconds(s: Submission) -> str:
 
 def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
     lines = [
-        "| agent | run | adaptation | adaptation s/task, mean (range) | split | episodes/task | "
-        "few-shot mean (15 tasks) |",
-        "|---|---|---|---|---|---|---|",
+        "| # | agent | run | adaptation | adaptation s/task, mean (range) | split | "
+        "episodes/task | few-shot mean (15 tasks) | 95 % CI | IQM (95 % CI) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for s in few_shot:
+    ranks = _ranks(few_shot, "few_shot_mean")
+    for rank, s in zip(ranks, few_shot, strict=True):
+        statistics = row_statistics(s, "few_shot_mean")
         lines.append(
-            f"| {_agent_label(s)} | [{s.run}](submissions/{s.data['agent']}/{s.path.name}) | "
+            f"| {rank} | {_agent_label(s)} | {_run_link(s)} | "
             f"{_adaptation_label(s)} | {_adaptation_seconds(s)} | {s.data['split']} | "
             f"{s.data['episodes_per_task']} | "
-            f"{_headline(s, 'few_shot_mean')} |"
+            f"{_statistics_cells(s, 'few_shot_mean', statistics)} |"
         )
     if not few_shot:
-        return lines + ["| (no submissions yet) | | | | | | |"]
-    header = " | ".join(f"{_agent_label(s)}: {s.run}" for s in few_shot)
+        return lines + ["| | (no submissions yet) | | | | | | | | |"]
+    header = " | ".join(
+        f"{'#' + rank if rank != '†' else '†'} {s.run}"
+        for rank, s in zip(ranks, few_shot, strict=True)
+    )
     lines += [
         "",
-        "Per unseen task:",
+        "Per unseen task (columns: the rows above, by rank):",
         "",
         f"| task | {header} |",
         "|---" * (len(few_shot) + 1) + "|",
@@ -296,10 +480,6 @@ def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
             "runs above.*",
         ]
     return lines
-
-
-#: The few-shot mean against the number of demos, drawn from the submissions themselves.
-DEMOS_CHART = "fewshot_demos.png"
 
 
 def _demo_points(entries: Iterable[Submission]) -> dict[str, list[tuple[int, float]]]:
@@ -375,7 +555,7 @@ def compare(a: Submission, b: Submission) -> str:
 
 
 def render(root: Path, check: bool = False) -> bool:
-    """Regenerates ``README.md`` and the chart; with ``check``, only says if README is stale."""
+    """Regenerates ``README.md`` and the charts; with ``check``, only says if README is stale."""
     entries = check_all_submissions(root)
     text = render_readme(entries)
     readme = root / "README.md"
@@ -384,9 +564,21 @@ def render(root: Path, check: bool = False) -> bool:
     from cortexmt.atomic import write_atomically
 
     write_atomically(readme, lambda temporary: Path(temporary).write_text(text))
-    from cortexmt.leaderboard_charts import render_chart, render_demos_chart
+    from cortexmt.leaderboard_charts import (
+        render_chart,
+        render_demos_chart,
+        render_profile_chart,
+    )
 
-    render_chart(entries, root / "per_task.png")
+    known = headline_rows(
+        ranked((s for s in entries if set(s.data["tasks"]) >= KNOWN), "tasks_avg")
+    )
+    few_shot = headline_rows(
+        ranked((s for s in entries if set(s.data["tasks"]) >= UNKNOWN), "few_shot_mean")
+    )
+    if known or few_shot:
+        render_chart(known, few_shot, root / PER_TASK_CHART)
+        render_profile_chart(known, few_shot, root / PROFILE_CHART)
     if _has_sweep(entries):
         render_demos_chart(entries, root / DEMOS_CHART)
     return True

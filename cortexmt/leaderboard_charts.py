@@ -1,25 +1,62 @@
-"""The leaderboard's pictures: per-task scores of every run, and few-shot means against the
-number of demos, drawn from the checked submissions."""
+"""The leaderboard's pictures, drawn from the checked submissions: per-task scores (one
+panel per benchmark, the headline runs, error bars), rliable performance profiles, and
+few-shot means against the number of demos."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
 
-from cortexmt.catalogue import CATALOGUE
-from cortexmt.leaderboard import Submission, _agent_label, _demo_points
+from cortexmt.catalogue import BENCHMARKS
+from cortexmt.leaderboard import (
+    _BENCHMARK_TITLES,
+    Submission,
+    _agent_label,
+    _demo_points,
+    _episode_scores,
+)
+from cortexmt.metrics import PROFILE_TAUS, performance_profiles, score_matrix, task_groups
+
+_DPI = 110
 
 
-def render_demos_chart(entries: Iterable[Submission], path: Path) -> None:
+def _pyplot():
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    return plt
+
+
+def _save(figure, path: Path) -> None:
     from cortexmt.atomic import write_atomically
 
+    write_atomically(path, lambda temporary: figure.savefig(temporary, dpi=_DPI, format="png"))
+    _pyplot().close(figure)
+
+
+def _legend_label(s: Submission) -> str:
+    return f"{_agent_label(s)}: {s.run}"
+
+
+def _colors(*row_sets: Sequence[Submission]) -> dict[str, tuple]:
+    """One colour per agent, the same in every panel and picture; privileged agents (the
+    reference rows) in grey."""
+    plt = _pyplot()
+    rows = [s for row_set in row_sets for s in row_set]
+    privileged = {s.data["agent"] for s in rows if s.data["privileged"]}
+    entries = sorted({s.data["agent"] for s in rows} - privileged)
+    palette = plt.get_cmap("tab10").colors
+    palette = [c for c in palette if len(set(c)) > 1]  # tab10's own grey is the references'
+    colors = {agent: palette[i % len(palette)] for i, agent in enumerate(entries)}
+    return colors | dict.fromkeys(sorted(privileged), (0.6, 0.6, 0.6))
+
+
+def render_demos_chart(entries: Iterable[Submission], path: Path) -> None:
+    plt = _pyplot()
     figure, axis = plt.subplots(figsize=(5, 3.5))
     for label, points in _demo_points(entries).items():  # a method at one count: a dot
         demos, means = zip(*points, strict=True)
@@ -29,37 +66,121 @@ def render_demos_chart(entries: Iterable[Submission], path: Path) -> None:
     axis.set(xlabel="demonstrations per unseen task", ylabel="few-shot mean (0-100)", ylim=(0, 100))
     axis.legend(fontsize=7)
     figure.tight_layout()
-    write_atomically(path, lambda temporary: figure.savefig(temporary, dpi=110, format="png"))
-    plt.close(figure)
+    _save(figure, path)
 
 
-def render_chart(entries: Iterable[Submission], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cortexmt.atomic import write_atomically
-
-    entries = list(entries)
-    names = [s.name for s in CATALOGUE if any(s.name in e.data["tasks"] for e in entries)]
-    figure, axis = plt.subplots(figsize=(max(8, 0.45 * len(names) * max(1, len(entries))), 4))
-    width = 0.8 / max(1, len(entries))
-    for k, entry in enumerate(entries):
-        values = [entry.data["tasks"].get(n, {}).get("mean", np.nan) for n in names]
+def _task_bars(axis, rows: Sequence[Submission], names: list[str], colors, title: str) -> None:
+    """Grouped bars: each task's mean over episodes, error bars its standard error."""
+    width = 0.8 / len(rows)
+    for k, s in enumerate(rows):
+        scores = _episode_scores(s, names)
+        means = [float(np.mean(scores[n])) for n in names]
+        errors = [
+            float(np.std(scores[n], ddof=1) / np.sqrt(len(scores[n])))
+            if len(scores[n]) > 1
+            else 0.0
+            for n in names
+        ]
         axis.bar(
-            np.arange(len(names)) + k * width,
-            values,
+            np.arange(len(names)) - 0.4 + (k + 0.5) * width,
+            means,
             width,
-            label=f"{_agent_label(entry)} ({entry.run})",
+            yerr=errors,
+            capsize=2,
+            error_kw={"elinewidth": 0.8, "capthick": 0.8},
+            color=colors[s.data["agent"]],
+            label=_legend_label(s),
         )
-    axis.set_xticks(
-        np.arange(len(names)) + 0.4 - width / 2, names, rotation=70, ha="right", fontsize=7
-    )
-    axis.set_ylabel("score (0-100)")
+    short = [n.split("-", 1)[1] for n in names]  # the panel names the benchmark
+    axis.set_xticks(np.arange(len(names)), short, rotation=30, ha="right", fontsize=8)
+    axis.set_xlim(-0.55, len(names) - 0.45)
     axis.set_ylim(0, 105)
-    if entries:
-        axis.legend(fontsize=7)
-    figure.tight_layout()
-    write_atomically(path, lambda temporary: figure.savefig(temporary, dpi=110, format="png"))
-    plt.close(figure)
+    axis.set_title(title, fontsize=10)
+    axis.grid(axis="y", alpha=0.3)
+    axis.set_axisbelow(True)
+
+
+def render_chart(known: Sequence[Submission], few_shot: Sequence[Submission], path: Path) -> None:
+    """Per-task scores of the headline runs: the known tasks one panel per benchmark, the
+    unseen tasks in a panel of their own, each set with its runs' legend."""
+    plt = _pyplot()
+    colors = _colors(known, few_shot)
+    sections = [rows for rows in (known, few_shot) if rows]
+    figure = plt.figure(figsize=(15, 4.6 * len(sections)), layout="constrained")
+    subfigures = np.atleast_1d(figure.subfigures(len(sections), 1))
+    subfigure = iter(subfigures)
+    if known:
+        panel = next(subfigure)
+        groups = task_groups()
+        counts = [len(groups[b]) for b in BENCHMARKS]
+        axes = panel.subplots(1, len(BENCHMARKS), sharey=True, width_ratios=counts)
+        for axis, benchmark in zip(axes, BENCHMARKS, strict=True):
+            title = f"{_BENCHMARK_TITLES[benchmark]}, known tasks"
+            _task_bars(axis, known, groups[benchmark], colors, title)
+        axes[0].set_ylabel("score (0-100), mean ± s.e.")
+        _legend(panel, axes[0], "known tasks: best run of each agent")
+    if few_shot:
+        panel = next(subfigure)
+        axis = panel.subplots()
+        names = task_groups()["few_shot_mean"]
+        _task_bars(axis, few_shot, names, colors, "MetaWorld, unseen tasks (few-shot)")
+        axis.set_ylabel("score (0-100), mean ± s.e.")
+        _legend(panel, axis, "unseen tasks: best few-shot run of each agent")
+    _save(figure, path)
+
+
+def _legend(panel, axis, title: str) -> None:
+    handles, labels = axis.get_legend_handles_labels()
+    panel.legend(
+        handles,
+        labels,
+        loc="outside upper center",
+        ncols=min(2, len(labels)),
+        fontsize=8,
+        title=title,
+        title_fontsize=9,
+        frameon=False,
+    )
+
+
+def render_profile_chart(
+    known: Sequence[Submission], few_shot: Sequence[Submission], path: Path
+) -> None:
+    """rliable performance profiles (score distributions with 95 % bands) of the headline
+    runs, on the known tasks and on the unseen ones."""
+    from rliable import plot_utils
+
+    plt = _pyplot()
+    colors = _colors(known, few_shot)
+    sections = [
+        (rows, key, title)
+        for rows, key, title in (
+            (known, "tasks_avg", "Known tasks (12), best run of each agent"),
+            (few_shot, "few_shot_mean", "Unseen tasks (15, few-shot), best run of each agent"),
+        )
+        if rows
+    ]
+    figure, axes = plt.subplots(
+        1, len(sections), figsize=(6.5 * len(sections), 5.2), layout="constrained", squeeze=False
+    )
+    for axis, (rows, key, title) in zip(axes[0], sections, strict=True):
+        names = task_groups()[key]
+        matrices = {_legend_label(s): score_matrix(_episode_scores(s, names)) for s in rows}
+        profiles, bands = performance_profiles(matrices)
+        plot_utils.plot_performance_profiles(
+            profiles,
+            PROFILE_TAUS,
+            performance_profile_cis=bands,
+            ax=axis,
+            colors={_legend_label(s): colors[s.data["agent"]] for s in rows},
+            xlabel=r"score threshold $\tau$ (0-100)",
+            ylabel=r"fraction of episodes with score $> \tau$",
+            xticks=[0, 25, 50, 75, 100],
+            labelsize="medium",
+            ticklabelsize="small",
+        )
+        axis.set_title(title, fontsize=10)
+        axis.legend(
+            fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncols=1, frameon=False
+        )
+    _save(figure, path)

@@ -1,12 +1,17 @@
 """Episode scores (0-100) and the paper's aggregates, computed in one place.
 
 The harness scores episodes with :func:`episode_score`; the leaderboard validator
-recomputes every aggregate with :func:`aggregates` from the per-episode scores.
+recomputes every aggregate with :func:`aggregates` from the per-episode scores. The
+leaderboard's statistics beyond mean and standard error (interquartile mean,
+stratified-bootstrap intervals, performance profiles) are rliable's, called here; rliable
+is imported only when they are asked for.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -72,3 +77,103 @@ def mean_and_standard_error(scores: Mapping[str, Sequence[float]]) -> tuple[floa
         return mean, None
     variance = sum(a.var(ddof=1) / len(a) for a in arrays)
     return mean, float(np.sqrt(variance)) / len(arrays)
+
+
+# --- rliable: interquartile mean, stratified-bootstrap intervals, performance profiles --
+
+#: Bootstrap repetitions of the leaderboard's intervals: enough for stable 95 % bounds at
+#: one decimal, few enough that ``cortexmt-leaderboard render`` stays quick.
+BOOTSTRAP_REPS = 2000
+#: Every bootstrap starts from this seed, so a rendered leaderboard is reproducible.
+BOOTSTRAP_SEED = 0
+CONFIDENCE = 0.95
+
+
+@dataclass(frozen=True)
+class Interval:
+    """A point estimate with the bounds of its confidence interval."""
+
+    point: float
+    low: float
+    high: float
+
+
+def score_matrix(scores: Mapping[str, Sequence[float]]) -> np.ndarray:
+    """The episodes x tasks matrix rliable takes: column ``t`` holds task ``t``'s episode
+    scores, in the order of ``scores``; every task needs the same number of episodes."""
+    if not scores:
+        raise ValueError("no tasks to average")
+    counts = {len(v) for v in scores.values()}
+    if len(counts) != 1 or 0 in counts:
+        raise ValueError(f"every task needs the same number (>= 1) of episodes, got {counts}")
+    return np.column_stack([np.asarray(v, dtype=float) for v in scores.values()])
+
+
+@contextmanager
+def _seeded(seed: int):
+    """rliable's ``StratifiedBootstrap`` draws its resamples from NumPy's global generator
+    (it ignores ``random_state``): seed that one, and give it back as it was."""
+    state = np.random.get_state()
+    np.random.seed(seed)
+    try:
+        yield
+    finally:
+        np.random.set_state(state)
+
+
+def interval_estimates(
+    scores: Mapping[str, Sequence[float]],
+    reps: int = BOOTSTRAP_REPS,
+    seed: int = BOOTSTRAP_SEED,
+) -> dict[str, Interval]:
+    """The mean over tasks and the interquartile mean (IQM, rliable's ``aggregate_iqm``:
+    the mean of the middle 50 % of all episode scores) with their stratified-bootstrap 95 %
+    intervals over tasks and episodes (``rliable.library.get_interval_estimates`` with
+    ``task_bootstrap``: each resample draws tasks, then episodes within each task). Both
+    come from the same resamples; the same scores and seed give the same bounds."""
+    from rliable import library, metrics
+
+    matrix = score_matrix(scores)
+
+    def aggregate(x: np.ndarray) -> np.ndarray:
+        return np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
+
+    with _seeded(seed):
+        points, intervals = library.get_interval_estimates(
+            {"run": matrix},
+            aggregate,
+            task_bootstrap=True,
+            reps=reps,
+            confidence_interval_size=CONFIDENCE,
+        )
+    point, (low, high) = points["run"], intervals["run"]
+    return {
+        key: Interval(float(point[i]), float(low[i]), float(high[i]))
+        for i, key in enumerate(("mean", "iqm"))
+    }
+
+
+#: The thresholds of a performance profile: scores are 0-100, every 2 points.
+PROFILE_TAUS = np.linspace(0.0, 100.0, 51)
+
+
+def performance_profiles(
+    matrices: Mapping[str, np.ndarray],
+    taus: np.ndarray = PROFILE_TAUS,
+    reps: int = BOOTSTRAP_REPS,
+    seed: int = BOOTSTRAP_SEED,
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Score distributions (the fraction of episode scores above each ``tau``, over all
+    tasks) of episodes x tasks matrices, with their stratified-bootstrap 95 % bands, by
+    ``rliable.library.create_performance_profile``; each run is bootstrapped from ``seed``,
+    so adding a run leaves the others' bands as they were."""
+    from rliable import library
+
+    profiles, bands = {}, {}
+    for key, matrix in matrices.items():
+        with _seeded(seed):
+            profile, band = library.create_performance_profile(
+                {key: matrix}, taus, reps=reps, confidence_interval_size=CONFIDENCE
+            )
+        profiles[key], bands[key] = profile[key], band[key]
+    return profiles, bands

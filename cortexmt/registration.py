@@ -9,14 +9,40 @@ from __future__ import annotations
 import importlib
 
 import gymnasium as gym
+import numpy as np
 
-from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE, TaskSpec
-from cortexmt.wrappers import PadAction, PadProprio, StackFrames
+from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE, FRAME_STACK, TaskSpec
+from cortexmt.wrappers import (
+    AddState,
+    PadAction,
+    PadProprio,
+    StackChannels,
+    StackFrames,
+    SuccessInfo,
+)
 
 
 def load_backend(spec: TaskSpec) -> type[gym.Env]:
     module_name, _, attr = spec.backend.partition(":")
     return getattr(importlib.import_module(module_name), attr)
+
+
+#: Values of ``pixel_layout``, each with the shape of ``pixels`` it gives.
+PIXEL_LAYOUTS = {
+    "frames": f"pixels ({FRAME_STACK}, H, W, 3), the default",
+    "channels": f"pixels (H, W, {3 * FRAME_STACK}), one channels-last image",
+}
+
+
+def check_options(pixels: bool, pixel_layout: str, state: bool) -> None:
+    """Rejects make-time options that are of the wrong kind or contradict each other."""
+    if not isinstance(pixel_layout, str) or pixel_layout not in PIXEL_LAYOUTS:
+        expected = " or ".join(f"{name!r} ({shape})" for name, shape in PIXEL_LAYOUTS.items())
+        raise ValueError(f"pixel_layout must be {expected}; got {pixel_layout!r}")
+    if pixel_layout != "frames" and not pixels:
+        raise ValueError(f"pixel_layout={pixel_layout!r} needs pixels=True, got pixels=False")
+    if not isinstance(state, bool | np.bool_):
+        raise ValueError(f"state must be True or False, got {state!r}")
 
 
 def make_task_env(
@@ -25,13 +51,30 @@ def make_task_env(
     render_size: int | None = None,
     pixels: bool = True,
     render_mode: str | None = None,
+    pixel_layout: str = "frames",
+    state: bool = False,
 ) -> gym.Env:
     """Builds the unified env of ``task`` (without the time limit, which gymnasium adds).
 
     ``image_size``: side of the frames agents see; ``render_size``: side rendered before
     the centre crop (paper scale: 256 -> 224). ``pixels=False`` skips rendering and
     returns proprio only, for privileged agents that read the simulator state.
+
+    ``pixel_layout``: ``"frames"`` (default) gives ``pixels`` of shape ``(3, H, W, 3)``,
+    the last 3 frames oldest first; ``"channels"`` gives the same frames as one
+    ``(H, W, 9)`` uint8 image, oldest frame's RGB in channels 0-2, which
+    stable-baselines3 treats as an image (``NatureCNN``). It needs ``pixels=True``.
+
+    ``state=True`` adds ``state``: the simulator's full observation as a float32 vector
+    (DMC: the suite's observation dict flattened, as the SAC experts read it; MetaWorld:
+    its 39-dim observation with the goal filled in; Adroit: the hand env's own
+    observation). It is privileged information, for state-based baselines; with
+    ``pixels=False`` nothing is rendered.
+
+    Every env's ``info`` carries ``is_success`` beside ``success`` (the same value), the
+    key stable-baselines3's callbacks read.
     """
+    check_options(pixels, pixel_layout, state)
     spec = CATALOGUE.get(task)
     env = load_backend(spec)(
         spec,
@@ -40,9 +83,14 @@ def make_task_env(
         pixels=pixels,
         render_mode=render_mode,
     )
+    env = SuccessInfo(env)
+    if state:
+        env = AddState(env)
     env = PadProprio(env)
     if pixels:
         env = StackFrames(env)
+        if pixel_layout == "channels":
+            env = StackChannels(env)
     return PadAction(env)
 
 

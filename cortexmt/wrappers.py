@@ -1,7 +1,9 @@
 """Small wrappers that make every backend look alike.
 
 Applied in this order by :func:`cortexmt.registration.make_task_env`:
-``PadProprio`` -> ``StackFrames`` -> ``PadAction`` (then gymnasium's ``TimeLimit``).
+``SuccessInfo`` -> [``AddState``] -> ``PadProprio`` -> ``StackFrames`` -> [``StackChannels``]
+-> ``PadAction`` (then gymnasium's ``TimeLimit``); the bracketed ones only when asked for
+(``state=True``, ``pixel_layout="channels"``).
 """
 
 from __future__ import annotations
@@ -115,3 +117,103 @@ class PadAction(gym.ActionWrapper):
 
     def action(self, action: Any) -> np.ndarray:
         return check_action(action, self.size, self._context, self._hint)[: self._native]
+
+
+class StackChannels(gym.ObservationWrapper):
+    """Turns ``pixels`` of shape ``(k, H, W, C)`` into one ``(H, W, k * C)`` image.
+
+    Frame ``i`` of the stack (oldest first) becomes channels ``[i * C, (i + 1) * C)``, so
+    the oldest frame's RGB comes first. The result is an ordinary channels-last uint8
+    image, which image libraries (stable-baselines3's ``NatureCNN``, ...) recognise.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        space = _check_dict_key(env, "pixels", "StackChannels")
+        if len(space.shape) != 4:
+            raise ValueError(
+                f"StackChannels needs pixels of shape (frames, H, W, C), got {space.shape}"
+            )
+        frames, height, width, channels = space.shape
+        self.observation_space = spaces.Dict(
+            {
+                **env.observation_space.spaces,
+                "pixels": spaces.Box(0, 255, (height, width, frames * channels), np.uint8),
+            }
+        )
+
+    def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        pixels = observation["pixels"]
+        frames, height, width, channels = pixels.shape
+        stacked = pixels.transpose(1, 2, 0, 3).reshape(height, width, frames * channels)
+        return {**observation, "pixels": stacked}
+
+
+def state_size(env: gym.Env) -> int:
+    """Length of ``env.unwrapped.state()``, known before the first reset.
+
+    A backend may declare it as a ``state_space`` Box; otherwise it is read from the
+    simulator it wraps (``env.unwrapped.simulator``): a dm-control environment's
+    observation spec (the flattened dict), or a gymnasium env's ``observation_space``.
+    """
+    backend = env.unwrapped
+    declared = getattr(backend, "state_space", None)
+    if isinstance(declared, spaces.Box):
+        return int(np.prod(declared.shape))
+    simulator = getattr(backend, "simulator", None)
+    if hasattr(simulator, "observation_spec"):
+        return sum(int(np.prod(s.shape)) for s in simulator.observation_spec().values())
+    native = getattr(simulator, "observation_space", None)
+    if isinstance(native, spaces.Box) and len(native.shape) == 1:
+        return int(native.shape[0])
+    raise ValueError(f"cannot tell the state size of {type(backend).__name__}")
+
+
+class AddState(gym.ObservationWrapper):
+    """Adds ``state``: the simulator's full observation (``env.unwrapped.state()``), float32.
+
+    For privileged (state-based) agents and baselines; agents scored on pixels must not
+    read it. What it holds depends on the benchmark: DMC, the suite's observation dict
+    flattened in its own key order (exactly what the SAC experts read); MetaWorld, the
+    39-dim observation with the goal position filled in; Adroit, the hand env's own
+    observation vector.
+    """
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        if not isinstance(env.observation_space, spaces.Dict):
+            raise ValueError(f"AddState needs a Dict observation, got {env.observation_space}")
+        if not callable(getattr(env.unwrapped, "state", None)):
+            raise ValueError(f"AddState needs a backend with state(), got {type(env.unwrapped)}")
+        size = state_size(env)
+        self.observation_space = spaces.Dict(
+            {
+                **env.observation_space.spaces,
+                "state": spaces.Box(-np.inf, np.inf, (size,), np.float32),
+            }
+        )
+
+    def observation(self, observation: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        state = np.asarray(self.env.unwrapped.state(), dtype=np.float32).reshape(-1)
+        return {**observation, "state": state}
+
+
+class SuccessInfo(gym.Wrapper):
+    """Copies ``info["success"]`` to ``info["is_success"]``, the key stable-baselines3 reads.
+
+    Its ``Monitor``-based success rate and ``EvalCallback`` look for ``is_success``.
+    """
+
+    def reset(self, **kwargs: Any) -> tuple[Any, dict[str, Any]]:
+        observation, info = self.env.reset(**kwargs)
+        return observation, self._with_is_success(info)
+
+    def step(self, action: Any) -> tuple[Any, Any, bool, bool, dict[str, Any]]:
+        observation, reward, terminated, truncated, info = self.env.step(action)
+        return observation, reward, terminated, truncated, self._with_is_success(info)
+
+    @staticmethod
+    def _with_is_success(info: dict[str, Any]) -> dict[str, Any]:
+        if "success" in info:
+            info = {**info, "is_success": info["success"]}
+        return info

@@ -2,14 +2,21 @@
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
 from gymnasium_robotics.envs.adroit_hand.adroit_pen import AdroitHandPenEnv
 from gymnasium_robotics.envs.adroit_hand.adroit_relocate import AdroitHandRelocateEnv
 
+import cortexmt
 from cortexmt.catalogue import TaskSpec
 from cortexmt.envs.base import SimulatorEnv
+
+# gymnasium-robotics' reward-function notice, which `import cortexmt` took off stderr:
+# logged here, once per process, for those who turn INFO logging on.
+for _notice in cortexmt._held_notices:
+    logging.getLogger(__name__).info("gymnasium-robotics notice: %s", _notice)
 
 _ENV_CLASSES = {
     "AdroitHandPen-v1": AdroitHandPenEnv,

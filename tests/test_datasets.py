@@ -66,6 +66,29 @@ def test_standard_minari_reader_opens_it(fake_dataset, monkeypatch):
     assert dataset.total_episodes == 2 and dataset.total_steps == 8
     episode = next(dataset.iterate_episodes())
     assert episode.observations["frame"].shape == (6, 8, 8, 3)
+    described = dataset.storage.metadata["cortexmt"]  # structured, not only a JSON string
+    assert described["seeds"] == [0, 1] and described["task"] == TASK
+    assert described["action_mask"] == [True] * 4 + [False] * 26
+
+
+def test_minari_users_find_the_datasets_and_rebuild_the_stacks(fake_dataset, monkeypatch):
+    from cortexmt.datasets import minari_dataset, stack_frames
+
+    home, written = fake_dataset
+    monkeypatch.delenv("MINARI_DATASETS_PATH", raising=False)
+    dataset = minari_dataset(TASK, 8, home)  # nothing to set
+    assert dataset.total_episodes == 2
+    import os
+
+    assert "MINARI_DATASETS_PATH" not in os.environ  # the caller's environment is left alone
+    frames = next(dataset.iterate_episodes()).observations["frame"]
+    stacks = stack_frames(frames)
+    assert stacks.shape == (6, 3, 8, 8, 3)
+    # frames hold their step index: the stack at step t is frames t-2, t-1, t
+    assert stacks[:3, :, 0, 0, 0].tolist() == [[0, 0, 0], [0, 0, 1], [0, 1, 2]]
+    assert stacks[5, :, 0, 0, 0].tolist() == [3, 4, 5]
+    with pytest.raises(DatasetError, match="cortexmt-collect --tasks metaworld-hammer"):
+        minari_dataset("metaworld-hammer", 8, home)
 
 
 def test_windows_repeat_the_first_frame_and_share_storage(fake_dataset):

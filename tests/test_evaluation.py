@@ -195,3 +195,34 @@ def test_workers_share_the_cores_unless_the_user_chose(monkeypatch):
         assert os.environ["OMP_NUM_THREADS"] == "1" and torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+class StillAgent:
+    """An agent object defined in the test itself: never registered anywhere."""
+
+
+def test_an_agent_object_is_scored_from_python_without_a_file(tmp_path, monkeypatch):
+    from cortexmt.agents import Agent
+    from cortexmt.evaluation import evaluate_agent
+
+    class Still(Agent):
+        needs_pixels = False
+
+        def reset(self, task, seeds, simulators=None):
+            self.resets = getattr(self, "resets", 0) + 1
+
+        def act(self, observations):
+            return np.zeros((len(observations["proprio"]), 30))
+
+    monkeypatch.chdir(tmp_path)
+    agent = Still()
+    results = evaluate_agent(agent, tasks=[TASK], split="val", episodes=2, batch_size=1)
+    assert list(tmp_path.iterdir()) == []  # out=None: nothing written, journal included
+    assert results["agent"] == "Still" and agent.resets == 2
+    assert [e["seed"] for e in results["tasks"][TASK]["episodes"]] == [400, 401]
+    by_name = evaluate_agent("random", tasks=[TASK], split="val", episodes=1, out="r.json")
+    assert json.loads((tmp_path / "r.json").read_text()) == by_name
+    with pytest.raises(ValueError, match="workers must be 1"):
+        evaluate_agent(agent, tasks=[TASK], episodes=1, workers=2)
+    with pytest.raises(TypeError, match="an Agent object or a registered name"):
+        evaluate_agent(StillAgent(), tasks=[TASK], episodes=1)

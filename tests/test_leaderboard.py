@@ -1,4 +1,5 @@
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -8,7 +9,7 @@ import pytest
 from cortexmt.catalogue import CATALOGUE
 from cortexmt.cli.leaderboard import main
 from cortexmt.leaderboard import SubmissionError, check_all_submissions, check_submission, render
-from cortexmt.metrics import aggregates, mean_and_standard_error
+from cortexmt.metrics import aggregates, interval_estimates, mean_and_standard_error
 
 SCHEMA = Path(__file__).parents[1] / "leaderboard" / "schema.json"
 
@@ -220,7 +221,7 @@ def test_render_writes_tables_and_detects_a_stale_readme(board):
     assert render(board, check=True) is False  # nothing rendered yet
     render(board)
     text = (board / "README.md").read_text()
-    assert "| demo | [run](submissions/demo/run.json) | test | 3 |" in text
+    assert "| 1 | demo | [run](submissions/demo/run.json) | test | 3 |" in text
     assert "oracle †" in text and "few-shot mean" in text
     assert (board / "per_task.png").stat().st_size > 1000
     assert render(board, check=True) is True
@@ -252,15 +253,36 @@ def test_rows_of_one_agent_are_told_apart_by_checkpoint_and_options(board):
     assert "| adapters (adapters-no-adapters-s0/epoch030@00000000) | [b-epoch30](" in text
 
 
-def test_headline_scores_carry_their_standard_error(board):
+#: The interquartile mean of HAND_SCORES' 24 episode scores: sorted, they are seven 0s, 10,
+#: 20, 20, 30, 30, 30, 50, 80, 80, 90 and seven 100s; the lowest and highest quarters (six
+#: each) left out, the middle twelve are 0, 10, 20, 20, 30, 30, 30, 50, 80, 80, 90, 100,
+#: which sum to 540: 540 / 12 = 45.0.
+HAND_IQM = 45.0
+
+
+def test_headline_scores_carry_their_standard_error_interval_and_iqm(board):
     write(board, hand_scored())
     render(board)
     row = next(line for line in (board / "README.md").read_text().splitlines() if "[run]" in line)
-    # Adroit, DMC, MetaWorld, Benchmarks avg, then Tasks avg ± its standard error (above).
-    assert row == (
-        "| demo | [run](submissions/demo/run.json) | test | 2 | 75.0 | 44.0 | 40.0 | 53.0 | "
-        "**47.5** ± 5.0 | 2 CPUs, 1 worker |"
+    # Adroit, DMC, MetaWorld, Benchmarks avg, then Tasks avg ± its standard error (above),
+    # its bootstrap interval and the IQM with its interval.
+    prefix = (
+        "| 1 | demo | [run](submissions/demo/run.json) | test | 2 | 75.0 | 44.0 | 40.0 | 53.0 | "
+        "**47.5** ± 5.0 | "
     )
+    assert row.startswith(prefix) and row.endswith(" | 2 CPUs, 1 worker |")
+    match = re.fullmatch(
+        r"\[(\S+), (\S+)\] \| (\S+) \[(\S+), (\S+)\]",
+        row[len(prefix) : -len(" | 2 CPUs, 1 worker |")],
+    )
+    low, high, iqm, iqm_low, iqm_high = map(float, match.groups())
+    assert iqm == HAND_IQM
+    assert low <= 47.5 <= high and iqm_low <= HAND_IQM <= iqm_high
+    assert high - low > 2 * 5.0  # tasks resampled too: wider than the error over episodes
+    estimates = interval_estimates(HAND_SCORES)
+    assert estimates["mean"].point == pytest.approx(47.5)
+    assert (low, high) == (round(estimates["mean"].low, 1), round(estimates["mean"].high, 1))
+    assert (iqm_low, iqm_high) == (round(estimates["iqm"].low, 1), round(estimates["iqm"].high, 1))
 
 
 def test_compare_pairs_two_runs_on_their_seeds(board, capsys):
@@ -292,8 +314,17 @@ def test_compare_pairs_two_runs_on_their_seeds(board, capsys):
         main(["compare", str(path_a), "--root", str(board)])
 
 
-def few_shot_results(demos: int, method="te-search") -> dict:
+def few_shot_results(demos: int, method="te-search", solved=None) -> dict:
+    """A few-shot run; with ``solved``, that many unseen tasks score 100 on every episode
+    and the others 0, so the few-shot mean is ``100 * solved / 15``."""
     data = results(agent="adapters", tags=("unknown",))
+    if solved is not None:
+        for i, task in enumerate(data["tasks"].values()):
+            score = 100.0 if i < solved else 0.0
+            for episode in task["episodes"]:
+                episode["score"] = score
+            task["mean"], task["std"] = score, 0.0
+        data["aggregates"] = aggregates({n: t["mean"] for n, t in data["tasks"].items()})
     records = {
         task: {"seconds": 1.0 + i, "demo_seeds": list(range(demos)), "sha256": "0" * 64}
         for i, task in enumerate(data["tasks"])
@@ -303,24 +334,137 @@ def few_shot_results(demos: int, method="te-search") -> dict:
 
 
 def test_few_shot_runs_get_per_task_scores_and_a_demos_count_chart(board):
-    write(board, few_shot_results(5), agent="adapters", run="te-5")
+    write(board, few_shot_results(5, solved=3), agent="adapters", run="te-5")
     render(board)
     text = (board / "README.md").read_text()
-    assert "| te-search, 5 demos | 8 (1-15) | test | 3 |" in text  # seconds 1..15
+    assert "| te-search, 5 demos | 8 (1-15) | test | 3 | **20.0** ± 0.0 |" in text  # s 1..15
     row = next(line for line in text.splitlines() if line.startswith("| metaworld-door-open |"))
-    expected = few_shot_results(5)["tasks"]["metaworld-door-open"]["mean"]
+    expected = few_shot_results(5, solved=3)["tasks"]["metaworld-door-open"]["mean"]
     assert row == f"| metaworld-door-open | {expected:.1f} |"
     assert not (board / "fewshot_demos.png").exists()  # one count is not a sweep
-    write(board, few_shot_results(5, method="finetune"), agent="adapters", run="ft-5")
+    write(board, few_shot_results(5, "finetune", solved=6), agent="adapters", run="ft-5")
     render(board)
     assert not (board / "fewshot_demos.png").exists()  # nor are two methods at one count
-    write(board, few_shot_results(1), agent="adapters", run="zz-te-1")
+    write(board, few_shot_results(1, solved=1), agent="adapters", run="te-1")
     render(board)
     assert (board / "fewshot_demos.png").stat().st_size > 1000
     text = (board / "README.md").read_text()
     assert "(fewshot_demos.png)" in text
-    # rows by method, then demos: finetune, te-search 1, te-search 5 (not by run name)
-    assert text.index("[ft-5]") < text.index("[zz-te-1]") < text.index("[te-5]")
+    # ranked by few-shot mean, highest first: finetune 40, te-search 5 20, te-search 1 6.7
+    assert text.index("| 1 | adapters | [ft-5]") < text.index("| 2 | adapters | [te-5]")
+    assert text.index("| 2 | adapters | [te-5]") < text.index("| 3 | adapters | [te-1]")
+    header = next(line for line in text.splitlines() if line.startswith("| task |"))
+    assert header == "| task | #1 ft-5 | #2 te-5 | #3 te-1 |"
+
+
+def uniform(agent: str, score: float, privileged=False) -> dict:
+    """A known-tasks run that scores ``score`` on every episode."""
+    return hand_scored(
+        agent=agent,
+        scores=dict.fromkeys(HAND_SCORES, (score, score)),
+        aggregates_field=dict.fromkeys(HAND_AGGREGATES, score),
+    ) | {"privileged": privileged}
+
+
+def test_rows_are_ranked_by_tasks_avg_with_privileged_references_last(board):
+    for agent, score in (("low", 10.0), ("high", 60.0), ("tied", 10.0), ("mid", 30.0)):
+        write(board, uniform(agent, score), agent=agent)
+    write(board, uniform("oracle", 90.0, privileged=True), agent="oracle")
+    write(board, uniform("mid", 20.0), agent="mid", run="worse")
+    render(board)
+    rows = [
+        line.split(" | ")[:3]
+        for line in (board / "README.md").read_text().splitlines()
+        if "](submissions/" in line
+    ]
+    assert [(rank, agent, link.split("](")[0]) for rank, agent, link in rows] == [
+        ("| 1", "high", "[run"),
+        ("| 2", "mid", "[run"),
+        ("| 3", "mid", "[worse"),
+        ("| 4", "low", "[run"),  # equal scores share a rank, in agent order
+        ("| 4", "tied", "[run"),
+        ("| †", "oracle †", "[run"),  # a reference above every entry, listed after them
+    ]
+    # a constant run: every resample gives the same mean and IQM
+    assert (
+        "| **60.0** ± 0.0 | [60.0, 60.0] | 60.0 [60.0, 60.0] |" in (board / "README.md").read_text()
+    )
+
+
+def test_readme_tells_how_to_submit(board):
+    write(board, results())
+    render(board)
+    text = (board / "README.md").read_text()
+    section = text[text.index("## How to submit") : text.index("## Known tasks")]
+    for needle in (
+        "cortexmt-eval --agent <agent> --tasks known --split test",
+        "--out leaderboard/submissions/<agent>/<run>.json",
+        "`cortexmt-leaderboard validate` checks",
+        "recomputing from the per-episode",
+        "`cortexmt-leaderboard render`",
+        "`cortexmt-leaderboard compare A.json B.json`",
+        "paired standard error",
+    ):
+        assert needle in section, needle
+
+
+def test_render_is_reproducible_and_the_charts_fit_a_laptop_screen(board):
+    from PIL import Image
+
+    write(board, hand_scored())
+    write(board, uniform("other", 30.0), agent="other")
+    write(board, few_shot_results(5, solved=4), agent="adapters", run="te-5")
+    write(
+        board, results(agent="oracle", tags=("known", "unknown"), privileged=True), agent="oracle"
+    )
+    render(board)
+    first = (board / "README.md").read_text()
+    render(board)
+    assert (board / "README.md").read_text() == first  # the bootstrap is seeded
+    assert render(board, check=True) is True
+    for name in ("per_task.png", "performance_profile.png"):
+        width, height = Image.open(board / name).size
+        assert 800 <= width <= 2000 and height <= 1400, (name, width, height)
+    assert "(performance_profile.png)" in first and "(per_task.png)" in first
+
+
+def test_commands_find_the_checkouts_leaderboard_from_any_folder(
+    board, tmp_path, monkeypatch, capsys
+):
+    import cortexmt.leaderboard as leaderboard
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # no ./leaderboard here
+    monkeypatch.setattr(leaderboard, "PACKAGE_LEADERBOARD", board)
+    write(board, hand_scored(), run="a")
+    assert main(["validate"]) == 0
+    assert f"1 submissions valid in {board}" in capsys.readouterr().out
+    assert main(["render"]) == 0 and (board / "README.md").exists()
+    assert main(["render", "--check"]) == 0
+    capsys.readouterr()
+    # compare: two plain files anywhere, the schema found the same way
+    a, b = elsewhere / "a.json", elsewhere / "b.json"
+    a.write_text(json.dumps(hand_scored()))
+    b.write_text(json.dumps(uniform("other", 0.0)))
+    assert main(["compare", str(a), str(b)]) == 0
+    assert "| Tasks avg | 47.5 ± 5.0 | 0.0 ± 0.0 | 47.5 ± 5.0 |" in capsys.readouterr().out
+    # no leaderboard folder next to the package: a clear error, not a traceback
+    monkeypatch.setattr(leaderboard, "PACKAGE_LEADERBOARD", tmp_path / "missing")
+    for argv in (["validate"], ["render", "--check"], ["compare", str(a), str(b)]):
+        assert main(argv) == 2
+        error = capsys.readouterr().err
+        assert "no leaderboard folder next to the cortexmt package" in error
+        assert "--root" in error
+    assert main(["validate", "--root", str(elsewhere)]) == 2
+    assert f"{elsewhere} is not a leaderboard folder" in capsys.readouterr().err
+    assert main(["validate", "--root", str(board)]) == 0
+
+
+def test_the_package_finds_the_checkouts_own_leaderboard():
+    from cortexmt.leaderboard import PACKAGE_LEADERBOARD, find_root
+
+    assert find_root() == PACKAGE_LEADERBOARD == SCHEMA.parent.resolve()
 
 
 def test_cli_validate_reports_the_broken_file(board, capsys):

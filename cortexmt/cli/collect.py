@@ -10,7 +10,7 @@ from collections.abc import Sequence
 from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE
 from cortexmt.cli import add_tasks_argument
 from cortexmt.collection import collect
-from cortexmt.datasets import DEFAULT_DEMOS, DatasetError
+from cortexmt.datasets import DEFAULT_DEMOS, DatasetError, dataset_id, datasets_root
 from cortexmt.envs.experts import make_expert
 from cortexmt.runfolder import recorded_command
 
@@ -33,8 +33,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     command = recorded_command("cortexmt-collect", argv)
-    print("| task | episodes | new | mean score | collection s | size MiB |")
-    print("|---|---|---|---|---|---|")
+    print("| task | dataset id | episodes | new | mean score | collection s | size MiB |")
+    print("|---|---|---|---|---|---|---|")
     for spec in specs:
         demos = args.demos or DEFAULT_DEMOS[spec.setting]
         start = time.perf_counter()
@@ -46,11 +46,18 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{spec.name}: {error}", file=sys.stderr)
             return 1
         print(
-            f"| {spec.name} | {report.episodes} | {report.newly_recorded} | "
+            f"| {spec.name} | {dataset_id(spec.name, args.image_size)} | {report.episodes} | "
+            f"{report.newly_recorded} | "
             f"{report.mean_score:.1f} | {time.perf_counter() - start:.0f} "
             f"| {report.size_bytes / 2**20:.1f} |",
             flush=True,
         )
+    root = datasets_root()
+    print(
+        f"\ndatasets in {root}; to read them with Minari: "
+        f"MINARI_DATASETS_PATH={root} python -c 'import minari; minari.load_dataset(ID)', "
+        "or cortexmt.datasets.minari_dataset(task)"
+    )
     return 0
 
 

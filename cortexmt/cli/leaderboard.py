@@ -1,5 +1,6 @@
 """``cortexmt-leaderboard validate|render|compare``: check submissions, regenerate the tables,
-compare two runs on the same seeds."""
+compare two runs on the same seeds. Works from any folder: without ``--root`` the leaderboard
+folder is the one next to the installed package (``cortexmt/../leaderboard``)."""
 
 from __future__ import annotations
 
@@ -9,10 +10,12 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from cortexmt.leaderboard import (
+    LeaderboardNotFound,
     SubmissionError,
     check_all_submissions,
     check_submission,
     compare,
+    find_root,
     read_json,
     render,
 )
@@ -30,8 +33,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--root",
         type=Path,
-        default=Path("leaderboard"),
-        help="the leaderboard folder (default: ./leaderboard)",
+        default=None,
+        help="the leaderboard folder (default: the checkout's, next to the cortexmt package); "
+        "compare reads only its schema.json",
     )
     parser.add_argument(
         "--check",
@@ -44,23 +48,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.command == "compare" and len(args.runs) != 2:
         parser.error(f"compare takes two results files, got {len(args.runs)}")
     try:
+        root = find_root(args.root)
         if args.command == "compare":
-            schema = read_json(args.root / "schema.json")
+            schema = read_json(root / "schema.json")
             a, b = (check_submission(path, schema, in_board=False) for path in args.runs)
             print(compare(a, b))
             return 0
         if args.command == "validate":
-            entries = check_all_submissions(args.root)
-            print(f"{len(entries)} submissions valid")
+            entries = check_all_submissions(root)
+            print(f"{len(entries)} submissions valid in {root}")
             return 0
-        if render(args.root, check=args.check):
-            print("leaderboard README is up to date" if args.check else "leaderboard rendered")
+        if render(root, check=args.check):
+            print(f"{root / 'README.md'} is up to date" if args.check else f"rendered {root}")
             return 0
         print(
-            f"{args.root / 'README.md'} is stale: run `cortexmt-leaderboard render`",
+            f"{root / 'README.md'} is stale: run `cortexmt-leaderboard render`",
             file=sys.stderr,
         )
         return 1
+    except LeaderboardNotFound as error:
+        print(f"cortexmt-leaderboard: {error}", file=sys.stderr)
+        return 2
     except SubmissionError as error:
         print(f"invalid submission: {error}", file=sys.stderr)
         return 1
