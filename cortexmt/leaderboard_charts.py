@@ -14,9 +14,9 @@ from cortexmt.leaderboard import (
     _BENCHMARK_TITLES,
     Submission,
     _agent_label,
-    _demo_points,
     _episode_scores,
 )
+from cortexmt.leaderboard_readme import _demo_points
 from cortexmt.metrics import PROFILE_TAUS, performance_profiles, score_matrix, task_groups
 
 _DPI = 110

@@ -8,7 +8,8 @@ import pytest
 
 from cortexmt.catalogue import CATALOGUE
 from cortexmt.cli.leaderboard import main
-from cortexmt.leaderboard import SubmissionError, check_all_submissions, check_submission, render
+from cortexmt.leaderboard import SubmissionError, check_all_submissions, check_submission
+from cortexmt.leaderboard_readme import render
 from cortexmt.metrics import aggregates, interval_estimates, mean_and_standard_error
 
 SCHEMA = Path(__file__).parents[1] / "leaderboard" / "schema.json"

@@ -17,8 +17,8 @@ from cortexmt.leaderboard import (
     compare,
     find_root,
     read_json,
-    render,
 )
+from cortexmt.leaderboard_readme import render
 
 
 def main(argv: Sequence[str] | None = None) -> int:
