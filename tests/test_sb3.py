@@ -38,7 +38,8 @@ def test_sb3_check_env_passes_without_warnings(task, kwargs):
 
 
 @pytest.mark.slow
-def test_ppo_reads_the_channel_layout_with_a_cnn():
+def test_ppo_reads_the_channel_layout_with_a_cnn(tmp_path, monkeypatch):
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path))  # SB3 makes a log folder per model
     env = make("dmc-reacher-easy", pixel_layout="channels", image_size=CNN_IMAGE_SIZE)
     model = PPO(
         "MultiInputPolicy", env, n_steps=64, batch_size=32, n_epochs=1, device="cpu", seed=0
@@ -56,7 +57,8 @@ def test_ppo_reads_the_channel_layout_with_a_cnn():
     env.close()
 
 
-def test_ppo_reads_the_state_option_with_an_mlp():
+def test_ppo_reads_the_state_option_with_an_mlp(tmp_path, monkeypatch):
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path))
     env = make("dmc-reacher-easy", pixels=False, state=True)
     model = PPO(
         "MultiInputPolicy", env, n_steps=64, batch_size=32, n_epochs=1, device="cpu", seed=0
