@@ -33,6 +33,7 @@ from cortexmt.datasets import (
     dataset_dir,
     dataset_id,
     load_episodes,
+    minari_datasets_path,
 )
 from cortexmt.metrics import episode_score
 from cortexmt.provenance import cortexmt_home, git_commit
@@ -276,38 +277,33 @@ def _write_minari(
     description = json.dumps(record, sort_keys=True)
     target.parent.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=".building-", dir=target.parent))
-    previous = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(scratch)
     try:
-        env_spec = dataclasses.replace(
-            gym.spec(spec.env_id), kwargs={"task": spec.name, "image_size": image_size}
-        )
-        with warnings.catch_warnings():
-            warnings.filterwarnings("ignore", message="`author_email` is set to None")
-            minari.create_dataset_from_buffers(
-                dataset_id=dataset_id(spec.name, image_size),
-                buffer=buffers,
-                env=env_spec,  # `dataset.recover_environment()` makes the CortexMT env
-                eval_env=env_spec,
-                author="CortexMT",
-                code_permalink=f"cortexmt@{commit}",
-                observation_space=observation_space,
-                action_space=action_space,
-                algorithm_name="CortexMT expert",
-                description=description,
-                data_format="hdf5",
-                jpeg_encoding=False,  # lossless: agents train on the frames they are scored on
+        with minari_datasets_path(scratch):
+            env_spec = dataclasses.replace(
+                gym.spec(spec.env_id), kwargs={"task": spec.name, "image_size": image_size}
             )
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="`author_email` is set to None")
+                minari.create_dataset_from_buffers(
+                    dataset_id=dataset_id(spec.name, image_size),
+                    buffer=buffers,
+                    env=env_spec,  # `dataset.recover_environment()` makes the CortexMT env
+                    eval_env=env_spec,
+                    author="CortexMT",
+                    code_permalink=f"cortexmt@{commit}",
+                    observation_space=observation_space,
+                    action_space=action_space,
+                    algorithm_name="CortexMT expert",
+                    description=description,
+                    data_format="hdf5",
+                    jpeg_encoding=False,  # lossless: agents train on the frames they are scored on
+                )
         built = scratch / dataset_id(spec.name, image_size)
         compress_frames(built / "data", cortexmt_metadata=record)
         if target.exists():  # growing: the old dataset is set aside (and removed with scratch)
             os.replace(target, scratch / "replaced")
         os.replace(built, target)
     finally:
-        if previous is None:
-            os.environ.pop("MINARI_DATASETS_PATH", None)
-        else:
-            os.environ["MINARI_DATASETS_PATH"] = previous
         shutil.rmtree(scratch, ignore_errors=True)
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import os
 from collections.abc import Iterable, Mapping, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -114,10 +115,18 @@ def minari_dataset(task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path |
             f"no dataset for {task} at {image_size}px ({root} is missing); build it with "
             f"`cortexmt-collect --tasks {get_task(task).name} --image-size {image_size}`"
         )
-    previous = os.environ.get("MINARI_DATASETS_PATH")
-    os.environ["MINARI_DATASETS_PATH"] = str(datasets_root(home))
-    try:
+    with minari_datasets_path(datasets_root(home)):
         return minari.load_dataset(dataset_id(task, image_size))
+
+
+@contextmanager
+def minari_datasets_path(folder: Path):
+    """Minari reads and writes datasets under ``$MINARI_DATASETS_PATH``: pointed at
+    ``folder`` for the block, then given back as the caller had it."""
+    previous = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(folder)
+    try:
+        yield
     finally:
         if previous is None:
             os.environ.pop("MINARI_DATASETS_PATH", None)
