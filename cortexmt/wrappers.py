@@ -149,26 +149,6 @@ class StackChannels(gym.ObservationWrapper):
         return {**observation, "pixels": stacked}
 
 
-def state_size(env: gym.Env) -> int:
-    """Length of ``env.unwrapped.state()``, known before the first reset.
-
-    A backend may declare it as a ``state_space`` Box; otherwise it is read from the
-    simulator it wraps (``env.unwrapped.simulator``): a dm-control environment's
-    observation spec (the flattened dict), or a gymnasium env's ``observation_space``.
-    """
-    backend = env.unwrapped
-    declared = getattr(backend, "state_space", None)
-    if isinstance(declared, spaces.Box):
-        return int(np.prod(declared.shape))
-    simulator = getattr(backend, "simulator", None)
-    if hasattr(simulator, "observation_spec"):
-        return sum(int(np.prod(s.shape)) for s in simulator.observation_spec().values())
-    native = getattr(simulator, "observation_space", None)
-    if isinstance(native, spaces.Box) and len(native.shape) == 1:
-        return int(native.shape[0])
-    raise ValueError(f"cannot tell the state size of {type(backend).__name__}")
-
-
 class AddState(gym.ObservationWrapper):
     """Adds ``state``: the simulator's full observation (``env.unwrapped.state()``), float32.
 
@@ -183,13 +163,15 @@ class AddState(gym.ObservationWrapper):
         super().__init__(env)
         if not isinstance(env.observation_space, spaces.Dict):
             raise ValueError(f"AddState needs a Dict observation, got {env.observation_space}")
-        if not callable(getattr(env.unwrapped, "state", None)):
-            raise ValueError(f"AddState needs a backend with state(), got {type(env.unwrapped)}")
-        size = state_size(env)
+        declared = getattr(env.unwrapped, "state_space", None)
+        if not callable(getattr(env.unwrapped, "state", None)) or declared is None:
+            raise ValueError(
+                f"AddState needs a backend with state() and state_space, got {type(env.unwrapped)}"
+            )
         self.observation_space = spaces.Dict(
             {
                 **env.observation_space.spaces,
-                "state": spaces.Box(-np.inf, np.inf, (size,), np.float32),
+                "state": spaces.Box(-np.inf, np.inf, declared.shape, np.float32),
             }
         )
 

@@ -76,6 +76,12 @@ class SimulatorEnv(gym.Env):
     def state(self) -> np.ndarray:
         """The simulator's full low-dimensional observation, for privileged experts only."""
 
+    @property
+    def state_space(self) -> spaces.Box:
+        """The space of :meth:`state` as it is handed on (float32), known before a reset:
+        the gymnasium simulator's own observation space (Adroit, MetaWorld)."""
+        return spaces.Box(-np.inf, np.inf, self.simulator.observation_space.shape, np.float32)
+
     # --- the gymnasium API --------------------------------------------------------------
 
     def reset(

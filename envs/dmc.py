@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 from dm_control import suite
+from gymnasium import spaces
 
 from cortexmt.catalogue import TaskSpec
 from cortexmt.envs.base import SimulatorEnv
@@ -38,6 +39,11 @@ class DMCEnv(SimulatorEnv):
     def _simulate(self, action: np.ndarray) -> tuple[float, bool, np.ndarray]:
         self._time_step = self.simulator.step(action)
         return float(self._time_step.reward or 0.0), False, np.zeros(0)
+
+    @property
+    def state_space(self) -> spaces.Box:
+        size = sum(int(np.prod(s.shape)) for s in self.simulator.observation_spec().values())
+        return spaces.Box(-np.inf, np.inf, (size,), np.float32)
 
     def state(self) -> np.ndarray:
         """The suite's observation dict, flattened in its own key order."""

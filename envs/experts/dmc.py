@@ -20,7 +20,6 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from gymnasium import spaces
 from gymnasium.wrappers import TimeLimit
 
 from cortexmt.catalogue import TaskSpec, get_task
@@ -60,10 +59,7 @@ class StateObservation(gym.ObservationWrapper):
 
     def __init__(self, env: gym.Env) -> None:
         super().__init__(env)
-        size = sum(
-            int(np.prod(s.shape)) for s in env.unwrapped.simulator.observation_spec().values()
-        )
-        self.observation_space = spaces.Box(-np.inf, np.inf, (size,), np.float32)
+        self.observation_space = env.unwrapped.state_space
 
     def observation(self, observation: Any) -> np.ndarray:
         return self.env.unwrapped.state().astype(np.float32)
