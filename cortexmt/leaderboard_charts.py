@@ -17,7 +17,13 @@ from cortexmt.leaderboard import (
     _episode_scores,
 )
 from cortexmt.leaderboard_readme import _demo_points
-from cortexmt.metrics import PROFILE_TAUS, performance_profiles, score_matrix, task_groups
+from cortexmt.metrics import (
+    PROFILE_TAUS,
+    mean_and_standard_error,
+    performance_profiles,
+    score_matrix,
+    task_groups,
+)
 
 _DPI = 110
 
@@ -74,13 +80,9 @@ def _task_bars(axis, rows: Sequence[Submission], names: list[str], colors, title
     width = 0.8 / len(rows)
     for k, s in enumerate(rows):
         scores = _episode_scores(s, names)
-        means = [float(np.mean(scores[n])) for n in names]
-        errors = [
-            float(np.std(scores[n], ddof=1) / np.sqrt(len(scores[n])))
-            if len(scores[n]) > 1
-            else 0.0
-            for n in names
-        ]
+        per_task = [mean_and_standard_error({n: scores[n]}) for n in names]
+        means = [mean for mean, _ in per_task]
+        errors = [error or 0.0 for _, error in per_task]  # None: one episode, no bar
         axis.bar(
             np.arange(len(names)) - 0.4 + (k + 0.5) * width,
             means,

@@ -150,10 +150,17 @@ def _how_to_submit() -> list[str]:
     ]
 
 
-def render_readme(entries: Iterable[Submission]) -> str:
+def tables(entries: Iterable[Submission]) -> tuple[list[Submission], list[Submission]]:
+    """The known-task table's rows and the few-shot table's, each ranked: what the README
+    lists and what the charts draw the headline rows of."""
     entries = list(entries)
     known = ranked((s for s in entries if set(s.data["tasks"]) >= KNOWN), "tasks_avg")
     few_shot = ranked((s for s in entries if set(s.data["tasks"]) >= UNKNOWN), "few_shot_mean")
+    return known, few_shot
+
+
+def render_readme(entries: Iterable[Submission]) -> str:
+    known, few_shot = tables(entries)
     lines = [
         "# CortexMT leaderboard",
         "",
@@ -320,12 +327,7 @@ def render(root: Path, check: bool = False) -> bool:
         render_profile_chart,
     )
 
-    known = headline_rows(
-        ranked((s for s in entries if set(s.data["tasks"]) >= KNOWN), "tasks_avg")
-    )
-    few_shot = headline_rows(
-        ranked((s for s in entries if set(s.data["tasks"]) >= UNKNOWN), "few_shot_mean")
-    )
+    known, few_shot = (headline_rows(rows) for rows in tables(entries))
     if known or few_shot:
         render_chart(known, few_shot, root / PER_TASK_CHART)
         render_profile_chart(known, few_shot, root / PROFILE_CHART)

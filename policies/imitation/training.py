@@ -18,7 +18,7 @@ import numpy as np
 import torch
 
 from cortexmt.atomic import write_atomically
-from cortexmt.runfolder import CsvLog
+from cortexmt.runfolder import CsvLog, recorded_command
 
 #: The work folder's resume file (optimiser, epoch, configuration); its presence means a run.
 STATE_FILE = "state.safetensors"
@@ -100,7 +100,6 @@ def score_on_validation_seeds(
     """Scores ``checkpoint`` on validation seeds through the harness (journalled, resumable);
     the results file records the ``cortexmt-eval`` command that reproduces it."""
     from cortexmt.evaluation import EvalConfig, evaluate
-    from cortexmt.runfolder import recorded_command
 
     # Training waits for validation, so its workers may take every core.
     workers = min(2, os.cpu_count() or 1)
