@@ -92,8 +92,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     "policy-without-e": {"condition_policy": False},  # appendix: policy blind to e
     "cls": {"representation": "cls"},  # appendix: CLS token instead of aggregation
     "c-top-only": {"middle": "none", "top": "c"},  # appendix: top adapter alone
-    # Row (f) with middle adapters in the last k blocks only (the first 12 - k are cached).
+    # Rows (f) and (d) with middle adapters in the last k blocks only (the first 12 - k are
+    # cached); (d) at k is what (f) at k is measured against to see the top adapter's share.
     **{f"c-middle-c-top-last{k}": {"adapted_blocks": k} for k in (2, 4, 8)},
+    **{f"c-middle-last{k}": {"middle": "c", "top": "none", "adapted_blocks": k} for k in (2, 4, 8)},
 }
 #: The paper's scale: VC-1 ViT-B/16 at 224 px and 1024-d task embeddings.
 PAPER_SCALE = {"encoder": "vc1-vitb", "embedding_dim": 1024}
