@@ -286,3 +286,32 @@ def test_cached_epochs_draw_iid_samples_and_encoded_ones_share_frames(
     again = AdaptersTrainer(config(chunk=None), data, tmp_path / "old", small_encoder)
     assert again.resume() and again.config.chunk == 4
     assert again.samplers[True].chunk == again.samplers[False].chunk == 4
+
+
+def test_row_d_starts_from_a_trained_row_b_with_identity_middle_adapters(
+    data, small_encoder, tmp_path, monkeypatch
+):
+    from cortexmt.policies.adapters import configuration_adapters
+    from cortexmt.policies.adapters.training_adapters import AdaptersTrainer as Trainer
+    from cortexmt.policies.adapters.training_adapters import embedding_rows
+
+    b = Trainer(config(preset="no-adapters"), data, tmp_path / "b", small_encoder)
+    b.train_epoch(progress=False)
+    last1 = {**configuration_adapters.PRESETS["c-middle-last2"], "adapted_blocks": 1}
+    monkeypatch.setitem(configuration_adapters.PRESETS, "c-middle-last1", last1)
+    d_config = config(preset="c-middle-last1", init_from=str(b.save()))
+    d = Trainer(d_config, data, tmp_path / "d", small_encoder)
+    assert not d.resume_or_start()
+    index = np.arange(8)
+    rows = torch.from_numpy(embedding_rows(TASKS)[data.task_positions[index]])
+    b.policy.eval(), d.policy.eval()
+    with torch.no_grad():  # the same function before (d) trains its adapters
+        torch.testing.assert_close(
+            d.policy.act_on_samples(data, index, d.policy.task_embedding(rows)),
+            b.policy.act_on_samples(data, index, b.policy.task_embedding(rows)),
+        )
+    d.train_epoch(progress=False)
+    assert not any(a.is_identity for a in d.policy.middle)
+    f_config = config(preset="c-middle-c-top", init_from=str(b.save()))
+    with pytest.raises(TrainingError, match="other middle, top"):  # no top adapter to take
+        Trainer(f_config, data, tmp_path / "f", small_encoder).resume_or_start()

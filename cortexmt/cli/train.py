@@ -77,7 +77,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--preset", default=None, choices=list(PRESETS), help="adapters only")
     parser.add_argument("--task-weighting", default=None, choices=TASK_WEIGHTINGS)
     parser.add_argument(
-        "--init-from", default=None, help="start from this checkpoint of the same preset"
+        "--init-from",
+        default=None,
+        help="start from a checkpoint of the same preset or of that preset without middle adapters",
     )
     parser.add_argument("--workdir", type=Path, default=None)
     parser.add_argument("--export", type=Path, default=None, help="copy the best checkpoint here")

@@ -101,15 +101,28 @@ class AdaptersTrainer:
         }
 
     def _start_from(self, path: Path) -> None:
+        """Takes the weights of ``path``'s policy, of the same preset or of the same one
+        without middle adapters: the added adapters start as the identity, so the run begins
+        from exactly the policy it was given (row (d) from a trained (b), (f) from a trained
+        ``c-top-only``)."""
         policy, _ = load_policy(path, AdaptersPolicy, encoder=self.policy.encoder)
-        if policy.config != self.policy.config:
-            theirs, ours = policy.config.to_dict(), self.policy.config.to_dict()
-            changed = sorted(k for k in ours if theirs[k] != ours[k])
+        theirs, ours = policy.config.to_dict(), self.policy.config.to_dict()
+        changed = sorted(k for k in ours if theirs[k] != ours[k])
+        adds_middle = (
+            set(changed) <= {"middle", "adapted_blocks", "zero_init_middle"}
+            and theirs["middle"] == "none"
+            and self.policy.middle is not None
+            and all(a.is_identity for a in self.policy.middle)
+        )
+        if changed and not adds_middle:
             raise TrainingError(
                 f"{path} holds a policy with other {', '.join(changed)} than preset "
-                f"{self.config.preset!r}"
+                f"{self.config.preset!r} (a checkpoint of the same preset, or of one without "
+                "middle adapters, was expected)"
             )
-        self.policy.load_state_dict(policy.state_dict())
+        missing, unexpected = self.policy.load_state_dict(policy.state_dict(), strict=not changed)
+        if unexpected or any(not key.startswith("middle.") for key in missing):
+            raise TrainingError(f"{path}: weights do not fit: {unexpected or missing}")
 
     def uses_cache(self) -> bool:
         """Whether this epoch's encoder outputs are fixed (no middle adapter, or warm-up)."""
