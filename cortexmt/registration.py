@@ -39,10 +39,11 @@ def check_options(pixels: bool, pixel_layout: str, state: bool) -> None:
     if not isinstance(pixel_layout, str) or pixel_layout not in PIXEL_LAYOUTS:
         expected = " or ".join(f"{name!r} ({shape})" for name, shape in PIXEL_LAYOUTS.items())
         raise ValueError(f"pixel_layout must be {expected}; got {pixel_layout!r}")
+    for name, value in (("pixels", pixels), ("state", state)):
+        if not isinstance(value, bool | np.bool_):
+            raise ValueError(f"{name} must be True or False, got {value!r}")
     if pixel_layout != "frames" and not pixels:
         raise ValueError(f"pixel_layout={pixel_layout!r} needs pixels=True, got pixels=False")
-    if not isinstance(state, bool | np.bool_):
-        raise ValueError(f"state must be True or False, got {state!r}")
 
 
 def make_task_env(

@@ -315,3 +315,20 @@ def test_row_d_starts_from_a_trained_row_b_with_identity_middle_adapters(
     f_config = config(preset="c-middle-c-top", init_from=str(b.save()))
     with pytest.raises(TrainingError, match="other middle, top"):  # no top adapter to take
         Trainer(f_config, data, tmp_path / "f", small_encoder).resume_or_start()
+
+
+@pytest.mark.parametrize("freeze_norm", [False, True])
+def test_freeze_norm_keeps_batchnorm_statistics_in_epochs_that_encode(
+    data, small_encoder, tmp_path, freeze_norm
+):
+    from cortexmt.policies.adapters.training_adapters import AdaptersTrainer
+
+    run = config(epochs=2, warmup_epochs=1, freeze_norm=freeze_norm)
+    trainer = AdaptersTrainer(run, data, tmp_path, small_encoder)
+    norm = trainer.policy.policy[0]
+    trainer.train_epoch(progress=False)  # cached: statistics move either way
+    warmed = norm.running_mean.clone(), norm.running_var.clone(), norm.weight.detach().clone()
+    trainer.train_epoch(progress=False)  # encodes frames
+    assert torch.equal(norm.running_mean, warmed[0]) is freeze_norm
+    assert torch.equal(norm.running_var, warmed[1]) is freeze_norm
+    assert not torch.equal(norm.weight, warmed[2])  # its scale and shift still learn

@@ -84,3 +84,43 @@ def test_a_validation_records_the_eval_command_that_reproduces_it(tmp_path, monk
     assert recorded.startswith("cortexmt-eval ")
     assert eval_cli.main(shlex.split(recorded)[1:]) == 0
     assert seen[1] == seen[0]  # the same configuration, command included, and output
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--steps-per-epoch", "-5"], "steps_per_epoch must be an integer >= 1, got -5"),
+        (["--steps-per-epoch", "0"], "steps_per_epoch must be an integer >= 1, got 0"),
+        (["--lr", "nan"], "lr must be a finite number > 0, got nan"),
+        (["--middle-lr", "inf"], "middle_lr must be a finite number > 0, got inf"),
+        (["--agent", "single-task-cls", "--lr", "-1"], "lr must be a finite number > 0"),
+        (["--tasks", "metaworld-hamer"], "unknown CortexMT task 'metaworld-hamer'"),
+    ],
+)
+def test_training_cli_refuses_bad_numbers_and_task_names_before_reading_data(
+    argv, message, capsys, monkeypatch
+):
+    import cortexmt.datasets as datasets
+    from cortexmt.cli.train import main
+
+    def no_datasets(tasks):
+        raise AssertionError("datasets reached")
+
+    monkeypatch.setattr(datasets, "DemoWindows", no_datasets)
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_a_damaged_run_state_is_refused_naming_the_file(data, small_encoder, tmp_path):
+    from cortexmt.policies.adapters.training_adapters import AdaptersTrainer
+    from cortexmt.policies.imitation.training import TrainingError
+
+    trainer = AdaptersTrainer(config(), data, tmp_path, small_encoder)
+    trainer.train_epoch(progress=False)
+    trainer.save()
+    state = trainer.state_path()
+    state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])  # a copy cut short
+    with pytest.raises(TrainingError, match=r"state\.safetensors: unreadable run state"):
+        AdaptersTrainer(config(), data, tmp_path, small_encoder).resume_or_start()

@@ -219,6 +219,7 @@ def test_channel_layout_holds_the_same_frames(task, random_actions):
         ({"pixel_layout": None}, "pixel_layout must be 'frames'.*got None"),
         ({"pixel_layout": "channels", "pixels": False}, "needs pixels=True, got pixels=False"),
         ({"state": "yes"}, "state must be True or False, got 'yes'"),
+        ({"pixels": "no"}, "pixels must be True or False, got 'no'"),
     ],
 )
 def test_bad_options_are_rejected_with_what_was_expected(kwargs, message):

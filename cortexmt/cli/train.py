@@ -31,6 +31,7 @@ ADAPTERS_ONLY = {
     "--task-weighting": "task_weighting",
     "--middle-lr": "middle_lr",
     "--prefix-dtype": "prefix_dtype",
+    "--freeze-norm": "freeze_norm",
 }
 SHARED = {
     "--epochs": "epochs",
@@ -72,6 +73,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="storage of the cached frozen-prefix tokens (presets ...-lastK)",
     )
     parser.add_argument(
+        "--freeze-norm",
+        action="store_true",
+        default=None,
+        help="in epochs that encode frames (chunked batches), BatchNorm normalises with the "
+        "running statistics of the run so far and keeps them",
+    )
+    parser.add_argument(
         "--encoder", default=None, choices=shipped_encoders(), help="a shipped frozen encoder"
     )
     parser.add_argument("--preset", default=None, choices=list(PRESETS), help="adapters only")
@@ -98,7 +106,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         given = [flag for flag, name in ADAPTERS_ONLY.items() if getattr(args, name) is not None]
         if given:
             parser.error(f"{', '.join(given)}: options of --agent adapters, not {args.agent}")
-    specs = CATALOGUE.resolve(args.tasks)
+    try:
+        specs = CATALOGUE.resolve(args.tasks)
+    except KeyError as error:
+        parser.error(error.args[0])
     if any(spec.setting != "known" for spec in specs):
         parser.error("the agents train on known tasks only")
     options = ADAPTERS_ONLY | SHARED if adapters else SHARED

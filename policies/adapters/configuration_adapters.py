@@ -15,6 +15,7 @@ from typing import Any
 
 from cortexmt.catalogue import known_task_names
 from cortexmt.policies.imitation.batches import TASK_WEIGHTINGS
+from cortexmt.policies.imitation.checks import check_counts, check_rates
 from cortexmt.policies.imitation.features import PREFIX_DTYPES
 
 #: How an adapter stage is used: absent, present but blind to the task, task-conditioned.
@@ -135,8 +136,9 @@ class AdaptersTrainConfig:
     #: those epochs train aggregation, top adapter, policy and embedding on the cache at a
     #: fraction of a full step's cost. Presets without middle adapters always use the cache.
     warmup_epochs: int = 0
-    #: A checkpoint of the same configuration to start from (a fresh optimiser), e.g. to
-    #: train the middle adapters of a warmed-up run at another rate without its warm-up.
+    #: A checkpoint to start from (a fresh optimiser): of the same preset, e.g. to train the
+    #: middle adapters of a warmed-up run at another rate without its warm-up, or of the
+    #: preset without middle adapters (they start as the identity), e.g. (d) from a (b).
     init_from: str | None = None
     #: The frozen encoder, when not the preset's own (e.g. ``mae-tiny-cortexmt-10k``).
     encoder: str | None = None
@@ -148,32 +150,33 @@ class AdaptersTrainConfig:
     #: Storage of the cached tokens of the frozen blocks before the first adapted one (with
     #: ``adapted_blocks`` below the depth): ``float32``, ``float16`` or ``bfloat16``.
     prefix_dtype: str = "float32"
+    #: In epochs that encode frames, BatchNorm normalises with its running statistics (those
+    #: of the cached epochs' i.i.d. batches, or of ``init_from``) and leaves them as they are,
+    #: instead of normalising over the batch: such batches are runs of ``chunk`` consecutive
+    #: samples, whose statistics are not those the policy meets at evaluation.
+    freeze_norm: bool = False
 
     def __post_init__(self) -> None:
         if self.prefix_dtype not in PREFIX_DTYPES:
             raise ValueError(
                 f"prefix_dtype must be one of {tuple(PREFIX_DTYPES)}, got {self.prefix_dtype!r}"
             )
-        if self.middle_lr is not None and self.middle_lr <= 0:
-            raise ValueError(f"middle_lr must be > 0, got {self.middle_lr}")
+        check_rates(self, ("lr", "middle_lr"))
         if self.preset not in PRESETS:
             raise ValueError(f"unknown preset {self.preset!r}; known: {', '.join(PRESETS)}")
         if self.task_weighting not in TASK_WEIGHTINGS:
             raise ValueError(
                 f"task_weighting must be one of {TASK_WEIGHTINGS}, got {self.task_weighting!r}"
             )
-        for name in ("epochs", "batch_size", "val_every", "val_episodes"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.chunk is not None and self.chunk < 1:
-            raise ValueError(f"chunk must be >= 1, got {self.chunk}")
+        check_counts(
+            self, ("epochs", "batch_size", "val_every", "val_episodes", "chunk", "steps_per_epoch")
+        )
         if self.batch_size % self.encoded_chunk():
             raise ValueError(
                 f"batch_size must be a multiple of chunk, got {self.batch_size} and "
                 f"{self.encoded_chunk()}"
             )
-        if self.warmup_epochs < 0:
-            raise ValueError(f"warmup_epochs must be >= 0, got {self.warmup_epochs}")
+        check_counts(self, ("warmup_epochs",), minimum=0)
 
     def cached_chunk(self) -> int:
         return self.chunk or 1

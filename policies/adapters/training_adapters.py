@@ -210,6 +210,10 @@ class AdaptersTrainer:
         prefix = self.prefix(progress)
         sampler = self.samplers[cache is not None]
         self.policy.train()
+        if self.config.freeze_norm and cache is None:
+            for module in self.policy.modules():
+                if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
+                    module.eval()
         losses = []
         steps = self.steps_per_epoch
         for step in tqdm(

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -61,22 +62,34 @@ def save_optimiser(path: Path, optimiser: torch.optim.Optimizer, epoch: int, con
     write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata))
 
 
+@contextmanager
+def _run_state(path: Path):
+    """The open state file; a damaged one (a truncated copy, a foreign file) is a
+    :class:`TrainingError` naming it, since the run cannot resume from it."""
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(str(path), "pt") as handle:
+            yield handle
+    except (SafetensorError, OSError, KeyError, ValueError) as error:
+        raise TrainingError(
+            f"{path}: unreadable run state ({type(error).__name__}: {error}); the run cannot "
+            "resume from it: restore the file, or use a new --workdir"
+        ) from None
+
+
 def saved_run(path: Path) -> tuple[int, dict]:
     """(epoch, run configuration) of a :func:`save_optimiser` file, tensors unread, so a
     different run is refused before its state meets this optimiser."""
-    from safetensors import safe_open
-
-    with safe_open(str(path), "pt") as handle:
-        metadata = handle.metadata()
-    return int(metadata["epoch"]), json.loads(metadata["config"])
+    with _run_state(path) as handle:
+        metadata = handle.metadata() or {}
+        return int(metadata["epoch"]), json.loads(metadata["config"])
 
 
 def load_optimiser(path: Path, optimiser: torch.optim.Optimizer) -> None:
     """Restores :func:`save_optimiser`'s state into ``optimiser``."""
-    from safetensors import safe_open
-
-    with safe_open(str(path), "pt") as handle:
-        groups = json.loads(handle.metadata()["param_groups"])
+    with _run_state(path) as handle:
+        groups = json.loads((handle.metadata() or {})["param_groups"])
         statistics: dict[int, dict[str, torch.Tensor]] = {}
         for key in list(handle.keys()):
             name, index = key.rsplit(".", 1)

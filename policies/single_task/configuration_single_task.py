@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 
 from cortexmt.catalogue import known_task_names
+from cortexmt.policies.imitation.checks import check_counts, check_rates
 
 
 @dataclass(frozen=True)
@@ -38,6 +39,5 @@ class SingleTaskTrainConfig:
     val_episodes: int = 5
 
     def __post_init__(self) -> None:
-        for name in ("epochs", "batch_size", "val_episodes"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        check_counts(self, ("epochs", "batch_size", "val_episodes"))
+        check_rates(self, ("lr",))
