@@ -124,3 +124,46 @@ def test_a_damaged_run_state_is_refused_naming_the_file(data, small_encoder, tmp
     state.write_bytes(state.read_bytes()[: state.stat().st_size // 2])  # a copy cut short
     with pytest.raises(TrainingError, match=r"state\.safetensors: unreadable run state"):
         AdaptersTrainer(config(), data, tmp_path, small_encoder).resume_or_start()
+
+
+def test_stored_encoder_outputs_are_read_back_not_recomputed(
+    data, small_encoder, tmp_path, monkeypatch
+):
+    from cortexmt.policies.imitation import features
+
+    encoder = small_encoder
+    encoder.weights_sha256 = "0" * 64  # stands for a shipped encoder's recorded weights
+    first = features.encode_frames_once(encoder, data.frames, progress=False, store=tmp_path)
+    prefix = features.encode_prefix_once(encoder, data.frames, 1, "float16", store=tmp_path)
+    assert len(list(tmp_path.glob("*.safetensors"))) == 2
+
+    def no_encoding(*args, **kwargs):
+        raise AssertionError("encoded again")
+
+    monkeypatch.setattr(features, "_encode_every_frame", no_encoding)
+    monkeypatch.setattr(features, "_prefix_of_every_frame", no_encoding)
+    again = features.encode_frames_once(encoder, data.frames, progress=False, store=tmp_path)
+    torch.testing.assert_close(again.patches, first.patches, rtol=0, atol=0)
+    torch.testing.assert_close(again.cls, first.cls, rtol=0, atol=0)
+    stored_prefix = features.encode_prefix_once(encoder, data.frames, 1, "float16", store=tmp_path)
+    assert torch.equal(stored_prefix, prefix) and stored_prefix.dtype == torch.float16
+    other_frames = data.frames.copy()
+    other_frames[0, 0, 0, 0] ^= 1  # one value changed: another key, so computed afresh
+    with pytest.raises(AssertionError, match="encoded again"):
+        features.encode_frames_once(encoder, other_frames, progress=False, store=tmp_path)
+    encoder.weights_sha256 = None  # unrecorded weights are never stored nor read
+    with pytest.raises(AssertionError, match="encoded again"):
+        features.encode_frames_once(encoder, data.frames, progress=False, store=tmp_path)
+
+
+def test_an_unreadable_stored_file_is_computed_again(data, small_encoder, tmp_path):
+    from cortexmt.policies.imitation import features
+
+    encoder = small_encoder
+    encoder.weights_sha256 = "1" * 64
+    first = features.encode_frames_once(encoder, data.frames, progress=False, store=tmp_path)
+    (path,) = tmp_path.glob("*.safetensors")
+    path.write_bytes(path.read_bytes()[:100])
+    again = features.encode_frames_once(encoder, data.frames, progress=False, store=tmp_path)
+    torch.testing.assert_close(again.patches, first.patches, rtol=0, atol=0)
+    assert path.stat().st_size > 100  # written again, whole

@@ -4,6 +4,8 @@
 presets); ``--agent single-task-cls`` trains row (a), one MLP per task on cached CLS
 features. Options that only one of them has are refused for the other. A rerun of the same
 command resumes its work folder; a larger ``--epochs`` extends a finished adapters run.
+The frozen encoder's outputs on the datasets' frames are kept in ``$CORTEXMT_HOME/features``
+for the next run on the same frames and encoder.
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ from cortexmt.provenance import cortexmt_home
 from cortexmt.runfolder import recorded_command
 
 AGENTS = ("adapters", "single-task-cls")
+#: Folder of ``$CORTEXMT_HOME`` keeping the frozen encoder's outputs on the datasets' frames
+#: between runs (a few GB per encoder and cached depth; safe to delete).
+FEATURE_STORE = "features"
 #: Options of the adapters run alone (flag -> configuration field).
 ADAPTERS_ONLY = {
     "--preset": "preset",
@@ -153,13 +158,14 @@ def _config(agent: str, tasks: tuple[str, ...], values: dict):
 
 
 def _train(agent: str, config, data, workdir: Path) -> Path:
+    store = cortexmt_home() / FEATURE_STORE
     if agent == "adapters":
         from cortexmt.policies.adapters.training_adapters import train_adapters
 
-        return train_adapters(config, data, workdir)
+        return train_adapters(config, data, workdir, feature_store=store)
     from cortexmt.policies.single_task.training_single_task import run_single_task
 
-    return run_single_task(config, data, workdir)
+    return run_single_task(config, data, workdir, feature_store=store)
 
 
 def _selection(agent: str) -> str:

@@ -78,8 +78,18 @@ def parameter_groups(policy: AdaptersPolicy, config: AdaptersTrainConfig) -> lis
 
 
 class AdaptersTrainer:
-    def __init__(self, config: AdaptersTrainConfig, data, workdir: Path, encoder=None) -> None:
+    def __init__(
+        self,
+        config: AdaptersTrainConfig,
+        data,
+        workdir: Path,
+        encoder=None,
+        feature_store: Path | None = None,
+    ) -> None:
+        """``feature_store``: a folder that keeps the frozen encoder's outputs on the
+        dataset's frames for later runs (:func:`~cortexmt.policies.imitation.features.stored`)."""
         self.config, self.data, self.workdir = config, data, workdir
+        self.feature_store = feature_store
         workdir.mkdir(parents=True, exist_ok=True)
         self.embedding_rows = embedding_rows(config.tasks)
         self.policy = build_policy(config, encoder)
@@ -134,7 +144,7 @@ class AdaptersTrainer:
             return None
         if self._cache is None:
             self._cache = encode_frames_once(
-                self.policy.encoder, self.data.frames, progress=progress
+                self.policy.encoder, self.data.frames, progress=progress, store=self.feature_store
             )
         return self._cache
 
@@ -150,6 +160,7 @@ class AdaptersTrainer:
                 self.policy.first_adapted,
                 self.config.prefix_dtype,
                 progress=progress,
+                store=self.feature_store,
             )
         return self._prefix
 
@@ -233,10 +244,15 @@ class AdaptersTrainer:
 
 
 def train_adapters(
-    config: AdaptersTrainConfig, data, workdir: Path, progress: bool = True, encoder=None
+    config: AdaptersTrainConfig,
+    data,
+    workdir: Path,
+    progress: bool = True,
+    encoder=None,
+    feature_store: Path | None = None,
 ) -> Path:
     """Trains (or resumes, or extends) the run in ``workdir``; returns ``best.safetensors``."""
-    trainer = AdaptersTrainer(config, data, workdir, encoder)
+    trainer = AdaptersTrainer(config, data, workdir, encoder, feature_store)
     log = run_log(workdir)
     if trainer.resume_or_start():
         print(f"resumed after epoch {trainer.epoch} from {workdir}")

@@ -32,15 +32,20 @@ SELECTION = "none: the heads after the last epoch; one validation run scores the
 
 
 def train_single_task(
-    policies: SingleTaskPolicies, data, config: SingleTaskTrainConfig, progress: bool = True
+    policies: SingleTaskPolicies,
+    data,
+    config: SingleTaskTrainConfig,
+    progress: bool = True,
+    feature_store: Path | None = None,
 ) -> dict[str, float]:
     """Fits every head on its task's samples; returns each task's final training loss.
 
     ``data`` is a :class:`~cortexmt.datasets.DemoWindows` over ``policies.config.tasks``
     (task positions are positions in that tuple).
     """
-    features = encode_frames_once(policies.encoder, data.frames, patches=False, progress=progress)
-    features = features.cls
+    features = encode_frames_once(
+        policies.encoder, data.frames, patches=False, progress=progress, store=feature_store
+    ).cls
     losses = {}
     for position, task in enumerate(policies.config.tasks):
         rows = np.flatnonzero(data.task_positions == position)
@@ -71,14 +76,19 @@ def build_single_task(tasks, encoder) -> SingleTaskPolicies:
 
 
 def run_single_task(
-    config: SingleTaskTrainConfig, data, workdir: Path, progress: bool = True, encoder=None
+    config: SingleTaskTrainConfig,
+    data,
+    workdir: Path,
+    progress: bool = True,
+    encoder=None,
+    feature_store: Path | None = None,
 ) -> Path:
     """Trains the heads, saves them as ``best.safetensors`` (the only candidate), scores
     them on validation seeds and logs the run; returns the checkpoint."""
     workdir.mkdir(parents=True, exist_ok=True)
     policies = build_single_task(config.tasks, encoder or make_encoder(config.encoder))
     start = time.perf_counter()
-    losses = train_single_task(policies, data, config, progress)
+    losses = train_single_task(policies, data, config, progress, feature_store)
     path = save_policy(
         workdir / "best.safetensors",
         policies.eval(),
