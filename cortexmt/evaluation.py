@@ -2,8 +2,9 @@
 
 Episodes are fixed by split and index (validation seeds 400+i, test seeds 500+i) and run
 in fixed lockstep batches of one task, so a score never depends on scheduling. Finished
-batches are journalled (one JSON line each, flushed) next to the output file; an
-interrupted run picks up from the journal and never recomputes a finished episode.
+batches are journalled (one SQLite transaction each, :mod:`cortexmt.journal`) next to the
+output file; an interrupted run picks up from the journal and never recomputes a finished
+episode, provided it plays the same weights (the journal holds the checkpoint's hash).
 """
 
 from __future__ import annotations
@@ -91,13 +92,17 @@ class EvalConfig:
             for i in range(0, len(seeds), self.batch_size)
         ]
 
-    def fingerprint(self) -> dict[str, Any]:
-        """What a resumed run must share with the interrupted one, code commit included:
-        a results file records one commit, so its episodes must all come from it."""
-        keys = ("agent", "tasks", "split", "episodes", "checkpoint", "batch_size", "image_size")
+    def fingerprint(self, checkpoint: dict[str, Any] | None = None) -> dict[str, Any]:
+        """What a resumed run must share with the interrupted one, code commit and weights
+        included: a results file records one commit and one checkpoint hash, so its episodes
+        must all come from them. The weights go by hash, not path (a file replaced at the same
+        path is other weights): ``checkpoint`` is their :func:`checkpoint_record`, by default
+        that of ``self.checkpoint`` (an agent's default weights are known once it is loaded)."""
+        keys = ("agent", "tasks", "split", "episodes", "batch_size", "image_size")
         shared = {
             k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items() if k in keys
         }
+        shared["checkpoint"] = checkpoint or checkpoint_record(self.checkpoint)
         # Absent when unused, so journals of runs without them still resume.
         if self.agent_options:
             shared["agent_options"] = dict(self.agent_options)
@@ -109,6 +114,42 @@ class EvalConfig:
 
     def threads_per_process(self) -> int:
         return self.threads or max(1, (os.cpu_count() or 1) // self.workers)
+
+
+def checkpoint_path(checkpoint: str | None, agent: Agent) -> str | None:
+    """The weights file ``agent`` plays: ``checkpoint``, else the default it loaded (the
+    ``checkpoint`` its :meth:`Agent.config` reports, as the shipped agents do, if a file);
+    ``None`` for an agent without weights."""
+    if checkpoint is not None:
+        return checkpoint
+    default = agent.config().get("checkpoint")
+    return str(default) if default is not None and Path(default).is_file() else None
+
+
+def checkpoint_record(path: str | None) -> dict[str, Any] | None:
+    """The weights at ``path`` as a run's journal and results file name them: path,
+    SHA-256 and, where the file's metadata names one, the encoder (name and weights hash)
+    it was trained on, which loading it requires."""
+    if path is None:
+        return None
+    record = {"path": str(path), "sha256": hashlib.sha256(Path(path).read_bytes()).hexdigest()}
+    encoder = _named_encoder(Path(path))
+    if encoder is not None:
+        record["encoder"] = encoder
+    return record
+
+
+def _named_encoder(path: Path) -> dict[str, Any] | None:
+    """The encoder an agent checkpoint's metadata names (``policy_files.save_policy`` writes
+    it), or ``None`` for a file that is no safetensors checkpoint or names none."""
+    from safetensors import SafetensorError, safe_open
+
+    try:
+        with safe_open(str(path), "np") as handle:
+            encoder = (handle.metadata() or {}).get("encoder")
+        return json.loads(encoder) if encoder is not None else None
+    except (SafetensorError, OSError, ValueError):
+        return None
 
 
 # --- one batch, in whichever process runs it ------------------------------------------
@@ -305,30 +346,52 @@ def evaluate(
 def _evaluate(
     config: EvalConfig, out: Path, progress: bool, agent: Agent | None, keep: bool
 ) -> dict[str, Any]:
-    from tqdm import tqdm
-
     if agent is not None and config.workers != 1:
         raise ValueError(
             f"an Agent object is scored in this process: workers must be 1, got {config.workers}"
             " (register the agent to fan out over processes)"
         )
-    journal = Journal(out.with_name(out.name + ".partial.jsonl"), config.fingerprint()).open()
-    # Fail early on a bad name or option; in-process batches reuse this instance.
-    if agent is None:
-        agent = load_agent(config.agent, config.checkpoint, **dict(config.agent_options))
-    _AGENTS.clear()
-    _AGENTS[(config.agent, config.checkpoint, config.agent_options)] = agent
-    adaptation = None
-    if config.fewshot_demos:
-        records = fewshot.prepare(agent, config.tasks, config.fewshot_demos, config.adapt, out)
-        adaptation = {"method": config.adapt, "demos": config.fewshot_demos, "tasks": records}
-    adaptations = {
-        task: str(fewshot.adaptation_dir(out) / f"{task}.safetensors")
-        for task in (adaptation or {}).get("tasks", {})
-    }
-    batches = config.batches()
-    pending = [b for b in batches if b not in journal.done]
-    started = time.time()
+    # Taken first, so that a second process on this --out is refused before loading anything.
+    with Journal(out, config.batches()).open() as journal:
+        # Fail early on a bad name or option; in-process batches reuse this instance.
+        if agent is None:
+            agent = load_agent(config.agent, config.checkpoint, **dict(config.agent_options))
+        checkpoint = checkpoint_record(checkpoint_path(config.checkpoint, agent))
+        journal.resume(config.fingerprint(checkpoint))
+        _AGENTS.clear()
+        _AGENTS[(config.agent, config.checkpoint, config.agent_options)] = agent
+        adaptation, adaptations = _adapt(config, agent, out)
+        started = time.time()
+        _play(config, progress, journal, adaptations)
+        played = [(batch, journal.done[batch]) for batch in config.batches()]
+        results = _results(config, agent, checkpoint, played, time.time() - started)
+        if adaptation is not None:
+            results["adaptation"] = adaptation
+        if keep:
+            text = json.dumps(results, indent=1) + "\n"
+            write_atomically(out, lambda temporary: Path(temporary).write_text(text))
+        journal.delete()  # only now: the results file holds every batch
+    return results
+
+
+def _adapt(config: EvalConfig, agent: Agent, out: Path) -> tuple[dict | None, dict[str, str]]:
+    """Few-shot setting: the adaptation's record for the results, and each adapted task's
+    file; ``(None, {})`` outside it."""
+    if not config.fewshot_demos:
+        return None, {}
+    records = fewshot.prepare(agent, config.tasks, config.fewshot_demos, config.adapt, out)
+    adaptation = {"method": config.adapt, "demos": config.fewshot_demos, "tasks": records}
+    files = {task: str(fewshot.adaptation_dir(out) / f"{task}.safetensors") for task in records}
+    return adaptation, files
+
+
+def _play(
+    config: EvalConfig, progress: bool, journal: Journal, adaptations: dict[str, str]
+) -> None:
+    """Plays the batches the journal lacks, journalling each as it finishes."""
+    from tqdm import tqdm
+
+    pending = [b for b in config.batches() if b not in journal.done]
     total = len(config.tasks) * config.episodes
     with tqdm(
         total=total,
@@ -340,16 +403,6 @@ def _evaluate(
         for task, seeds, episodes in _run_batches(config, pending, adaptations):
             journal.add(task, seeds, episodes)
             bar.update(len(seeds))
-    results = _results(
-        config, agent, [(b, journal.done[b]) for b in batches], time.time() - started
-    )
-    if adaptation is not None:
-        results["adaptation"] = adaptation
-    if keep:
-        text = json.dumps(results, indent=1) + "\n"
-        write_atomically(out, lambda temporary: Path(temporary).write_text(text))
-    journal.path.unlink()
-    return results
 
 
 def evaluate_agent(
@@ -393,7 +446,9 @@ def evaluate_agent(
     return evaluate(config, out, progress=progress, agent=instance)
 
 
-def _results(config: EvalConfig, agent: Agent, batches, wall_time: float) -> dict[str, Any]:
+def _results(
+    config: EvalConfig, agent: Agent, checkpoint: dict[str, Any] | None, batches, wall_time: float
+) -> dict[str, Any]:
     tasks: dict[str, dict[str, Any]] = {}
     for (task, _), episodes in batches:
         tasks.setdefault(task, {"episodes": []})["episodes"].extend(episodes)
@@ -401,10 +456,6 @@ def _results(config: EvalConfig, agent: Agent, batches, wall_time: float) -> dic
         scores = [e["score"] for e in entry["episodes"]]
         entry["mean"], entry["std"] = float(np.mean(scores)), float(np.std(scores))
         entry["success_any"] = 100.0 * float(np.mean([e["success_any"] for e in entry["episodes"]]))
-    checkpoint = None
-    if config.checkpoint is not None:
-        digest = hashlib.sha256(Path(config.checkpoint).read_bytes()).hexdigest()
-        checkpoint = {"path": config.checkpoint, "sha256": digest}
     return {
         "schema_version": SCHEMA_VERSION,
         "agent": config.agent,
@@ -412,7 +463,8 @@ def _results(config: EvalConfig, agent: Agent, batches, wall_time: float) -> dic
         "needs_pixels": agent.needs_pixels,
         "config": agent.config(),
         "agent_options": dict(config.agent_options),
-        "checkpoint": checkpoint,
+        # Path and hash only (the schema's): the checkpoint's hash covers the encoder it names.
+        "checkpoint": {k: checkpoint[k] for k in ("path", "sha256")} if checkpoint else None,
         "commit": git_commit(),
         "command": config.command,
         "split": config.split,

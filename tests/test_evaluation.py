@@ -1,8 +1,14 @@
 """The harness on cheap episodes: a DMC task scored by the random agent."""
 
+import hashlib
 import json
+import os
+import sqlite3
+import subprocess
 import sys
 import textwrap
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -36,34 +42,7 @@ def test_same_agent_and_seeds_give_identical_scores(tmp_path):
     assert [e["seed"] for e in first["tasks"][TASK]["episodes"]] == [400, 401, 402]
     assert first["aggregates"] == {}  # one task completes no aggregate
     assert json.loads((tmp_path / "a.json").read_text())["command"] == ""
-    assert not list(tmp_path.glob("*.partial.jsonl"))
-
-
-def test_resume_keeps_finished_batches(tmp_path):
-    out = tmp_path / "r.json"
-    reference = evaluate(_config(), tmp_path / "ref.json", progress=False)
-    journal = out.with_name(out.name + ".partial.jsonl")
-    marked = [dict(e, score=42.0) for e in reference["tasks"][TASK]["episodes"][:2]]
-    journal.write_text(
-        json.dumps({"fingerprint": _config().fingerprint()})
-        + "\n"
-        + json.dumps({"task": TASK, "seeds": [400, 401], "episodes": marked})
-        + "\n"
-        + '{"task": "dmc-reacher-easy", "seeds": [402], "epis'  # cut by the interruption
-    )
-    resumed = evaluate(_config(), out, progress=False)
-    # the journalled batch was not recomputed; the cut one was
-    assert _scores(resumed) == [42.0, 42.0, _scores(reference)[2]]
-    assert not journal.exists()
-
-
-def test_a_journal_from_another_run_is_refused(tmp_path):
-    out = tmp_path / "r.json"
-    out.with_name(out.name + ".partial.jsonl").write_text(
-        json.dumps({"fingerprint": _config(episodes=2).fingerprint()}) + "\n"
-    )
-    with pytest.raises(JournalError, match="belongs to a different run"):
-        evaluate(_config(), out, progress=False)
+    assert not list(tmp_path.glob("*.partial.*"))  # the journal goes once results are written
 
 
 @pytest.mark.parametrize(
@@ -124,12 +103,17 @@ def third_party(tmp_path, monkeypatch):
                 [cortexmt.agents]
                 zero = my_agents:ZeroAgent
                 broken = my_agents:BrokenAgent
+                logging = journal_agents:LoggingAgent
                 """
             )
         )
+        (package / "journal_agents.py").write_text(JOURNAL_AGENT_MODULE)
+        (package / "default-weights.bin").write_bytes(b"default weights")
         monkeypatch.syspath_prepend(str(package))
         sys.modules.pop("my_agents", None)
+        sys.modules.pop("journal_agents", None)
         importlib.invalidate_caches()
+        return package
 
     return install
 
@@ -226,3 +210,201 @@ def test_an_agent_object_is_scored_from_python_without_a_file(tmp_path, monkeypa
         evaluate_agent(agent, tasks=[TASK], episodes=1, workers=2)
     with pytest.raises(TypeError, match="an Agent object or a registered name"):
         evaluate_agent(StillAgent(), tasks=[TASK], episodes=1)
+
+
+# --- resumed runs: the journal, the checkpoint it was played with, one process per --out ---
+
+JOURNAL_AGENT_MODULE = '''
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from cortexmt.agents import Agent
+
+DEFAULT = Path(__file__).with_name("default-weights.bin")
+
+
+class LoggingAgent(Agent):
+    """Zero actions. Appends each batch's seeds to $AGENT_LOG; is interrupted (as by Ctrl-C)
+    on a batch holding seed $STOP_AT; with $HOLD set, the first process to start a batch
+    waits there until the file $HOLD exists (the second one does not wait)."""
+
+    needs_pixels = False
+
+    def __init__(self, checkpoint=None):
+        self.path = Path(checkpoint) if checkpoint else DEFAULT
+
+    def config(self):
+        return {"checkpoint": str(self.path)}
+
+    def reset(self, task, seeds, simulators=None):
+        with open(os.environ["AGENT_LOG"], "a") as log:
+            log.write(json.dumps(list(seeds)) + "\\n")
+        if int(os.environ.get("STOP_AT", -1)) in seeds:
+            raise KeyboardInterrupt
+        hold = os.environ.get("HOLD")
+        if hold and _first_to_start(hold + ".started"):
+            deadline = time.time() + 120
+            while not os.path.exists(hold) and time.time() < deadline:
+                time.sleep(0.05)
+
+    def act(self, observations):
+        return np.zeros((len(observations["proprio"]), 30))
+
+
+def _first_to_start(marker):
+    try:
+        os.close(os.open(marker, os.O_CREAT | os.O_EXCL))
+    except FileExistsError:
+        return False
+    return True
+'''
+
+
+@pytest.fixture
+def logging_agent(third_party, tmp_path, monkeypatch):
+    """The ``logging`` agent installed; returns the seeds of the batches it was reset for."""
+    site = third_party()
+    log = tmp_path / "batches.log"
+    monkeypatch.setenv("AGENT_LOG", str(log))
+
+    def batches() -> list[list[int]]:
+        return [json.loads(line) for line in log.read_text().splitlines()]
+
+    batches.site = site
+    return batches
+
+
+def _journal(out) -> Path:
+    return out.with_name(out.name + ".partial.sqlite")
+
+
+def _interrupt(config: EvalConfig, out, monkeypatch, stop_at: int = 402) -> None:
+    """Runs ``config`` until the batch holding seed ``stop_at``, which a Ctrl-C stops."""
+    monkeypatch.setenv("STOP_AT", str(stop_at))
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(config, out, progress=False)
+    monkeypatch.delenv("STOP_AT")
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def test_resume_keeps_finished_batches(logging_agent, tmp_path, monkeypatch):
+    config = _config(agent="logging")
+    reference = evaluate(config, tmp_path / "ref.json", progress=False)
+    out = tmp_path / "r.json"
+    _interrupt(config, out, monkeypatch)
+    resumed = evaluate(config, out, progress=False)
+    # [400, 401] ran once in the interrupted run and was not played again
+    assert logging_agent() == [[400, 401], [402], [400, 401], [402], [402]]
+    assert resumed["tasks"] == reference["tasks"]
+    assert [p.name for p in tmp_path.glob("r.json*")] == ["r.json"]
+
+
+def test_a_journal_from_another_run_is_refused(logging_agent, tmp_path, monkeypatch):
+    out = tmp_path / "r.json"
+    _interrupt(_config(agent="logging", episodes=4), out, monkeypatch)
+    with pytest.raises(JournalError, match="belongs to a different run.*episodes"):
+        evaluate(_config(agent="logging"), out, progress=False)
+
+
+def test_a_run_stopped_before_its_first_batch_leaves_no_journal(tmp_path):
+    with pytest.raises(ValueError, match="takes no option"):
+        evaluate(_config(agent_options=(("typo", "1"),)), tmp_path / "r.json", progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_resumed_run_whose_checkpoint_changed_is_refused(logging_agent, tmp_path, monkeypatch):
+    weights = tmp_path / "weights.bin"
+    weights.write_bytes(b"first weights")
+    config = _config(agent="logging", checkpoint=str(weights))
+    out = tmp_path / "r.json"
+    _interrupt(config, out, monkeypatch)
+    weights.write_bytes(b"second weights")  # the same path, other weights
+    first, second = _sha256(b"first weights"), _sha256(b"second weights")
+    with pytest.raises(JournalError, match=f"checkpoint.*{first}.*{second}"):
+        evaluate(config, out, progress=False)
+    assert not out.exists()
+
+
+def test_a_run_on_default_weights_records_their_path_and_hash(logging_agent, tmp_path):
+    results = evaluate(_config(agent="logging", episodes=1), tmp_path / "r.json", progress=False)
+    default = logging_agent.site / "default-weights.bin"
+    assert results["checkpoint"] == {"path": str(default), "sha256": _sha256(b"default weights")}
+
+
+def test_a_shipped_agent_default_checkpoint_is_recorded_with_its_encoder():
+    from cortexmt.evaluation import checkpoint_path, checkpoint_record
+    from cortexmt.policies.single_task.agent import DEFAULT_CHECKPOINT
+
+    card = json.loads(DEFAULT_CHECKPOINT.with_suffix(".json").read_text())
+    record = checkpoint_record(checkpoint_path(None, load_agent("single-task-cls")))
+    assert record == {
+        "path": str(DEFAULT_CHECKPOINT),
+        "sha256": card["sha256"],
+        "encoder": card["encoder"],  # the encoder the checkpoint names, by name and hash
+    }
+    assert _config(agent="single-task-cls").fingerprint(record)["checkpoint"] == record
+
+
+def _edit_entry(journal: Path, seeds: list[int], edit) -> None:
+    """Rewrites the journal's entry for the batch ``seeds`` as ``edit(seeds, episodes)``."""
+    with sqlite3.connect(journal) as db:
+        (text,) = db.execute(
+            "SELECT episodes FROM batches WHERE seeds = ?", (json.dumps(seeds),)
+        ).fetchone()
+        new_seeds, episodes = edit(seeds, json.loads(text))
+        db.execute(
+            "UPDATE batches SET seeds = ?, episodes = ? WHERE seeds = ?",
+            (json.dumps(new_seeds), json.dumps(episodes), json.dumps(seeds)),
+        )
+    db.close()
+
+
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (lambda s, e: (s, []), r"\[400, 401\]: 0 episodes, expected 2"),
+        (lambda s, e: ([400, 999], e), r"\[400, 999\] is not a batch of this run"),
+        (lambda s, e: (s, [e[0], dict(e[1], seed=999)]), r"seeds \[400, 999\], expected"),
+        (lambda s, e: (s, [e[0], dict(e[1], score=42.0)]), "score 42.0 does not follow"),
+        (lambda s, e: (s, [e[0], dict(e[1], score="high")]), "score 'high' is not a number"),
+        (lambda s, e: (s, [e[0], {"seed": 401}]), "fields"),
+    ],
+    ids=["no-episodes", "other-seeds", "edited-seed", "edited-score", "text-score", "fields"],
+)
+def test_a_tampered_journal_entry_is_refused(logging_agent, tmp_path, monkeypatch, edit, message):
+    config = _config(agent="logging")
+    out = tmp_path / "r.json"
+    _interrupt(config, out, monkeypatch)
+    _edit_entry(_journal(out), [400, 401], edit)
+    with pytest.raises(JournalError, match=message):
+        evaluate(config, out, progress=False)
+    assert logging_agent() == [[400, 401], [402]]  # nothing played on a journal not trusted
+
+
+def test_a_second_process_on_the_same_out_is_refused(logging_agent, tmp_path):
+    """The first run waits inside its first batch (holding the journal) until released."""
+    out, release = tmp_path / "r.json", tmp_path / "release"
+    env = {**os.environ, "PYTHONPATH": str(logging_agent.site), "HOLD": str(release)}
+    command = [sys.executable, "-m", "cortexmt.cli.eval", "--agent", "logging"]
+    command += ["--tasks", TASK, "--split", "val", "--episodes", "2", "--out", str(out)]
+    first = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.time() + 120
+        while not Path(f"{release}.started").exists():
+            assert first.poll() is None and time.time() < deadline, first.stderr.read()
+            time.sleep(0.05)
+        second = subprocess.run(command, env=env, capture_output=True, text=True, timeout=120)
+    finally:
+        release.touch()
+        _, stderr = first.communicate(timeout=120)
+    assert second.returncode == 1
+    assert f"another cortexmt-eval is running on {out}" in second.stderr
+    assert first.returncode == 0, stderr
+    assert logging_agent() == [[400, 401]]  # the second process played nothing
+    assert [p.name for p in tmp_path.glob("r.json*")] == ["r.json"]
