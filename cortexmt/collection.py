@@ -32,6 +32,7 @@ from cortexmt.datasets import (
     check_demo_count,
     dataset_dir,
     dataset_id,
+    has_checksums,
     load_episodes,
     minari_datasets_path,
 )
@@ -128,6 +129,10 @@ class CollectionReport:
     #: Mean score of the kept episodes under the task's metric (``TaskSpec.metric``), 0-100.
     mean_score: float
     size_bytes: int
+    #: Why the dataset on disk was recorded again ("" if it was not): the error reading it.
+    replaced_damaged: str = ""
+    #: Whether a dataset written before checksums had them added in place (arrays unchanged).
+    checksums_added: bool = False
 
 
 def collect(
@@ -149,15 +154,19 @@ def collect(
     Hence a dataset of fewer demos is the start of a larger one: asked for more, collection
     records the larger one (the expert is deterministic) and replaces the dataset only if its
     first episodes equal the old ones, so results computed from the old demos still hold.
+
+    A dataset on disk that cannot be read back whole (a checksum that no longer matches, a
+    truncated file) is recorded again and replaced; a complete one written before checksums
+    gets them in place (:func:`add_missing_checksums`).
     """
     spec = get_task(task)
     check_demo_count(demos)
     target = dataset_dir(spec.name, image_size, home)
-    previous: list[dict[str, np.ndarray]] = []
-    if target.exists():
-        previous = load_episodes(spec.name, image_size, home)
+    previous, damage = _read_existing(spec, target, image_size, home)
+    if previous:
         if len(previous) == demos:
-            return _report(spec, target, previous, 0)
+            added = add_missing_checksums(target / "data")
+            return _report(spec, target, previous, 0, checksums_added=added)
         if len(previous) > demos:
             raise DatasetError(
                 f"{target} holds {len(previous)} demonstrations, more than {demos}; the "
@@ -188,7 +197,31 @@ def collect(
         )
     _write_minari(spec, kept, image_size, target, command)
     shutil.rmtree(staging)
-    return _report(spec, target, load_episodes(spec.name, image_size, home), newly_recorded)
+    episodes = load_episodes(spec.name, image_size, home)
+    return _report(spec, target, episodes, newly_recorded, replaced_damaged=damage)
+
+
+def _read_existing(spec, target, image_size, home) -> tuple[list[dict[str, np.ndarray]], str]:
+    """The episodes of the dataset already at ``target`` and, if it cannot be read back
+    whole, why (then no episodes: a damaged dataset is recorded again, never trusted)."""
+    if not target.exists():
+        return [], ""
+    try:
+        return load_episodes(spec.name, image_size, home), ""
+    except DatasetError as error:
+        return [], str(error)
+
+
+def add_missing_checksums(data_dir: Path) -> bool:
+    """Gives a dataset written before checksums its Fletcher-32 checksums, in place, with
+    the same arrays; returns whether it did. The checksums seal the arrays as they are now,
+    the ones every result so far was computed from, so any later change is found; damage
+    from before cannot be found by any checksum, and re-recording every old dataset to rule
+    it out would cost the whole collection again."""
+    if has_checksums(data_dir / "main_data.hdf5"):
+        return False
+    rewrite_with_checksums(data_dir)
+    return True
 
 
 def _starts_with(episodes: Sequence[dict], first: Sequence[dict]) -> bool:
@@ -299,7 +332,7 @@ def _write_minari(
                     jpeg_encoding=False,  # lossless: agents train on the frames they are scored on
                 )
         built = scratch / dataset_id(spec.name, image_size)
-        compress_frames(built / "data", cortexmt_metadata=record)
+        rewrite_with_checksums(built / "data", cortexmt_metadata=record)
         if target.exists():  # growing: the old dataset is set aside (and removed with scratch)
             os.replace(target, scratch / "replaced")
         os.replace(built, target)
@@ -307,38 +340,23 @@ def _write_minari(
         shutil.rmtree(scratch, ignore_errors=True)
 
 
-def compress_frames(
+def rewrite_with_checksums(
     data_dir: Path, level: int = 1, cortexmt_metadata: dict[str, Any] | None = None
 ) -> None:
-    """Rewrites Minari's HDF5 file with gzip-compressed (lossless) frames, one chunk a frame,
-    and adds ``cortexmt_metadata`` to Minari's metadata as a structured ``cortexmt`` entry
-    (``dataset.storage.metadata["cortexmt"]``: seeds, action mask, task spec fields).
+    """Rewrites Minari's HDF5 file with a Fletcher-32 checksum on every array and
+    gzip-compressed (lossless) frames, one chunk a frame, and adds ``cortexmt_metadata`` to
+    Minari's metadata as a structured ``cortexmt`` entry (``dataset.storage.metadata
+    ["cortexmt"]``: seeds, action mask, task spec fields).
 
-    Minari writes frames uncompressed; MetaWorld frames shrink ~2.5x at level 1 and any
-    HDF5 reader, Minari's included, decompresses them transparently.
+    Minari writes no checksums and uncompressed frames. HDF5 verifies the checksums on every
+    read, by any reader (Minari's included), so a damaged array raises instead of loading as
+    wrong numbers; MetaWorld frames shrink ~2.5x at level 1 and decompress transparently.
     """
     import h5py
 
     source, packed = data_dir / "main_data.hdf5", data_dir / "main_data.packed.hdf5"
     with h5py.File(source, "r") as read, h5py.File(packed, "w", track_order=True) as write:
-        for name, episode in read.items():
-            group = write.create_group(name, track_order=True)
-            group.attrs.update(episode.attrs)
-            for key, member in episode.items():
-                if key != "observations":
-                    read.copy(member, group, name=key)
-            observations = group.create_group("observations")
-            for key, member in episode["observations"].items():
-                if key != "frame":
-                    read.copy(member, observations, name=key)
-            frames = episode["observations/frame"]
-            observations.create_dataset(
-                "frame",
-                data=frames[()],
-                chunks=(1, *frames.shape[1:]),
-                compression="gzip",
-                compression_opts=level,
-            )
+        _copy_with_checksums(read, write, level)
     os.replace(packed, source)
     metadata_file = data_dir / "metadata.json"
     metadata = json.loads(metadata_file.read_text())
@@ -349,9 +367,38 @@ def compress_frames(
     metadata_file.write_text(json.dumps(metadata))
 
 
-def _report(spec, target, episodes, newly_recorded) -> CollectionReport:
+def _copy_with_checksums(source, target, level: int) -> None:
+    """Copies groups (in their order, with their attributes) and arrays, each array
+    checksummed; h5py's own ``copy`` keeps an array's filters and cannot add one."""
+    import h5py
+
+    target.attrs.update(source.attrs)
+    for key, member in source.items():
+        if isinstance(member, h5py.Group):
+            _copy_with_checksums(member, target.create_group(key, track_order=True), level)
+        elif member.name.endswith("/observations/frame"):
+            target.create_dataset(
+                key,
+                data=member[()],
+                chunks=(1, *member.shape[1:]),
+                compression="gzip",
+                compression_opts=level,
+                fletcher32=True,
+            )
+        else:
+            copied = target.create_dataset(
+                key,
+                data=member[()],
+                chunks=member.chunks or True,
+                maxshape=member.maxshape,
+                fletcher32=True,
+            )
+            copied.attrs.update(member.attrs)
+
+
+def _report(spec, target, episodes, newly_recorded, **notes) -> CollectionReport:
     size = sum(p.stat().st_size for p in target.rglob("*") if p.is_file())
     score = float(
         np.mean([episode_score(spec.metric, e["rewards"], e["success"][1:]) for e in episodes])
     )
-    return CollectionReport(spec.name, target, len(episodes), newly_recorded, score, size)
+    return CollectionReport(spec.name, target, len(episodes), newly_recorded, score, size, **notes)

@@ -55,31 +55,18 @@ def check_demo_count(count: int) -> None:
 def load_episodes(
     task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None
 ) -> list[dict[str, np.ndarray]]:
-    """Every episode of a task's dataset, as arrays; clear errors for broken files."""
+    """Every episode of a task's dataset, as arrays; clear errors for broken files.
+
+    Every array of every episode is read whole, those training never uses included, so
+    HDF5 verifies each one's Fletcher-32 checksum and damage anywhere in the file is found
+    here (files written before the checksums load unverified, as they always did)."""
     import h5py
 
-    target = dataset_dir(task, image_size, home)
-    data_file = target / "data" / "main_data.hdf5"
-    if not data_file.exists():
-        raise DatasetError(
-            f"no dataset for {task} at {image_size}px ({data_file} is missing); build it with "
-            f"`cortexmt-collect --tasks {get_task(task).name} --image-size {image_size}`"
-        )
-    episodes = []
+    data_file = _existing_data_file(task, image_size, home)
     try:
         with h5py.File(data_file, "r") as handle:
-            for name in sorted(handle, key=lambda n: int(n.split("_")[1])):
-                group = handle[name]
-                episodes.append(
-                    {
-                        "frames": group["observations/frame"][()],
-                        "proprio": group["observations/proprio"][()],
-                        "actions": group["actions"][()],
-                        "rewards": group["rewards"][()],
-                        "success": group["infos/success"][()].astype(bool),
-                        "seed": np.asarray(group.attrs["seed"]),
-                    }
-                )
+            names = sorted(handle, key=lambda n: int(n.split("_")[1]))
+            episodes = [_read_episode(handle[name], data_file) for name in names]
     except (OSError, KeyError, ValueError, IndexError) as error:
         raise DatasetError(f"dataset file {data_file} is corrupted or truncated: {error}") from None
     for episode in episodes:
@@ -87,6 +74,69 @@ def load_episodes(
         if len(episode["frames"]) != steps + 1 or len(episode["proprio"]) != steps + 1:
             raise DatasetError(f"dataset file {data_file}: an episode's arrays disagree in length")
     return episodes
+
+
+def _existing_data_file(
+    task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None
+) -> Path:
+    """The task's HDF5 file; a missing one is an error that says how to build it."""
+    data_file = dataset_dir(task, image_size, home) / "data" / "main_data.hdf5"
+    if not data_file.exists():
+        raise DatasetError(
+            f"no dataset for {task} at {image_size}px ({data_file} is missing); build it with "
+            f"`cortexmt-collect --tasks {get_task(task).name} --image-size {image_size}`"
+        )
+    return data_file
+
+
+def _read_episode(group, data_file: Path) -> dict[str, np.ndarray]:
+    """One episode's arrays; each is read, so each is verified, and a damaged one is named."""
+    arrays = {}
+    for name, stored in _arrays_under(group):
+        try:
+            arrays[name] = stored[()]
+        except OSError as error:  # HDF5: "filter returned failure during read"
+            raise _damaged(data_file, group.name.strip("/"), f"array {name}", error) from None
+    return {
+        "frames": arrays["observations/frame"],
+        "proprio": arrays["observations/proprio"],
+        "actions": arrays["actions"],
+        "rewards": arrays["rewards"],
+        "success": arrays["infos/success"].astype(bool),
+        "seed": np.asarray(group.attrs["seed"]),
+    }
+
+
+def _arrays_under(group) -> list:
+    """``(path, dataset)`` for every HDF5 dataset below ``group``, nested groups included."""
+    import h5py
+
+    found = []
+
+    def keep_datasets(name, member):
+        if isinstance(member, h5py.Dataset):
+            found.append((name, member))
+
+    group.visititems(keep_datasets)
+    return found
+
+
+def _damaged(data_file: Path, episode: str, what: str, error: Exception) -> DatasetError:
+    """The error for data whose checksum (or compressed stream) no longer matches: it names
+    the file and episode, since HDF5's own message names neither."""
+    return DatasetError(
+        f"dataset file {data_file}, {episode}: {what} is damaged ({error}); "
+        "re-run `cortexmt-collect` to record it again"
+    )
+
+
+def has_checksums(data_file: Path) -> bool:
+    """Whether every array of the file carries HDF5's Fletcher-32 checksum (files written
+    before CortexMT added them do not, and load unverified)."""
+    import h5py
+
+    with h5py.File(data_file, "r") as handle:
+        return all(stored.fletcher32 for _, stored in _arrays_under(handle))
 
 
 def frame_windows(steps: int) -> np.ndarray:
@@ -106,17 +156,31 @@ def stack_frames(frames: np.ndarray) -> np.ndarray:
 def minari_dataset(task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None):
     """The task's dataset as a ``minari.MinariDataset``, found where CortexMT keeps it
     (Minari itself looks in ``$MINARI_DATASETS_PATH``, default ``~/.minari/datasets``: set it
-    to ``$CORTEXMT_HOME/datasets`` to use ``minari.load_dataset`` directly)."""
+    to ``$CORTEXMT_HOME/datasets`` to use ``minari.load_dataset`` directly). Its episodes are
+    read lazily; a damaged one raises :class:`DatasetError` when it is read."""
     import minari
 
-    root = dataset_dir(task, image_size, home)
-    if not root.exists():
-        raise DatasetError(
-            f"no dataset for {task} at {image_size}px ({root} is missing); build it with "
-            f"`cortexmt-collect --tasks {get_task(task).name} --image-size {image_size}`"
-        )
+    data_file = _existing_data_file(task, image_size, home)
     with minari_datasets_path(datasets_root(home)):
-        return minari.load_dataset(dataset_id(task, image_size))
+        dataset = minari.load_dataset(dataset_id(task, image_size))
+    _name_damaged_episodes(dataset.storage, data_file)
+    return dataset
+
+
+def _name_damaged_episodes(storage, data_file: Path) -> None:
+    """Minari lets h5py's checksum error through bare ("filter returned failure during
+    read"), naming neither file nor episode: the storage's reads (which every way of reading
+    episodes goes through) are wrapped, one episode at a time, to say which."""
+    read = storage.get_episodes
+
+    def get_episodes(episode_indices):
+        for index in episode_indices:
+            try:
+                yield from read([index])
+            except OSError as error:
+                raise _damaged(data_file, f"episode_{index}", "an array", error) from None
+
+    storage.get_episodes = get_episodes
 
 
 @contextmanager

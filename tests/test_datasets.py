@@ -190,3 +190,178 @@ def test_collection_resumes_and_is_deterministic(tmp_path):
     )
     with pytest.raises(DatasetError, match="holds 2 demonstrations, more than 1"):
         collect(TASK, 1, make_expert, image_size=16, home=first, progress=False)
+
+
+# Damage: every array of an episode, found in the file by the byte offset HDF5 gives its first
+# chunk, so a test damages the data itself, never padding or metadata.
+ARRAYS = [
+    "actions",
+    "observations/proprio",
+    "rewards",
+    "observations/frame",
+    "infos/success",
+    "terminations",
+    "truncations",
+]
+
+
+def data_file_of(home):
+    return dataset_dir(TASK, 8, home) / "data" / "main_data.hdf5"
+
+
+def flip_bytes(data_file, array: str, episode: int = 1, count: int = 8) -> None:
+    """Inverts the first ``count`` bytes of the array's first chunk on disk (fewer if the
+    chunk is smaller), and checks they really changed. Only the data is damaged, never the
+    4-byte Fletcher-32 sum after it: inverting a chunk and its sum together (as zeroing both)
+    gives a matching sum, a blind spot of Fletcher's checksums."""
+    import h5py
+
+    with h5py.File(data_file, "r") as handle:
+        stored = handle[f"episode_{episode}/{array}"]
+        if stored.chunks:
+            chunk = stored.id.get_chunk_info(0)
+            offset, size = chunk.byte_offset, chunk.size - (4 if stored.fletcher32 else 0)
+        else:
+            offset, size = stored.id.get_offset(), stored.id.get_storage_size()
+    count = min(count, size)
+    with open(data_file, "r+b") as handle:
+        handle.seek(offset)
+        original = handle.read(count)
+        handle.seek(offset)
+        handle.write(bytes(b ^ 0xFF for b in original))
+    with open(data_file, "rb") as handle:
+        handle.seek(offset)
+        assert handle.read(count) != original
+
+
+def strip_checksums(data_file) -> None:
+    """Rewrites the file as CortexMT wrote it before checksums: same arrays, chunks and
+    compression, no Fletcher-32 filter (the datasets already on users' machines)."""
+    import h5py
+
+    old = data_file.with_suffix(".old.hdf5")
+
+    def copy(source, target):
+        target.attrs.update(source.attrs)
+        for key, member in source.items():
+            if isinstance(member, h5py.Group):
+                copy(member, target.create_group(key, track_order=True))
+            else:
+                target.create_dataset(
+                    key,
+                    data=member[()],
+                    chunks=member.chunks,
+                    maxshape=member.maxshape,
+                    compression=member.compression,
+                    compression_opts=member.compression_opts,
+                )
+
+    with h5py.File(data_file, "r") as read, h5py.File(old, "w", track_order=True) as write:
+        copy(read, write)
+    old.replace(data_file)
+
+
+def every_array(data_file):
+    import h5py
+
+    found = {}
+    with h5py.File(data_file, "r") as handle:
+        handle.visititems(
+            lambda name, item: (
+                found.update({name: item.fletcher32}) if isinstance(item, h5py.Dataset) else None
+            )
+        )
+    return found
+
+
+def test_every_array_carries_a_checksum(fake_dataset):
+    home, _ = fake_dataset
+    checksummed = every_array(data_file_of(home))
+    assert len(checksummed) == 2 * len(ARRAYS)
+    assert all(checksummed.values()), [name for name, on in checksummed.items() if not on]
+
+
+@pytest.mark.parametrize("array", ARRAYS)
+def test_a_damaged_array_is_refused_by_demo_windows(fake_dataset, array):
+    home, _ = fake_dataset
+    flip_bytes(data_file_of(home), array)
+    with pytest.raises(DatasetError, match=rf"main_data\.hdf5.*episode_1.*{array}"):
+        DemoWindows([TASK], 8, home)
+
+
+@pytest.mark.parametrize("array", ARRAYS)
+def test_a_damaged_array_is_refused_through_minari(fake_dataset, monkeypatch, array):
+    import minari
+
+    from cortexmt.datasets import minari_dataset
+
+    home, _ = fake_dataset
+    flip_bytes(data_file_of(home), array)
+    with pytest.raises(DatasetError, match=r"main_data\.hdf5.*episode_1"):
+        list(minari_dataset(TASK, 8, home).iterate_episodes())
+    # Minari's own reader: HDF5 verifies the checksum and h5py raises (no silent NaNs).
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(home / "datasets"))
+    dataset = minari.load_dataset(f"cortexmt/{TASK}/expert-8px-v0")
+    next(dataset.iterate_episodes([0]))  # the undamaged episode still reads
+    with pytest.raises(OSError):
+        next(dataset.iterate_episodes([1]))
+
+
+def test_collect_records_a_damaged_dataset_again(tmp_path, monkeypatch):
+    import cortexmt.collection as collection
+
+    monkeypatch.setattr(
+        collection, "record_episode", lambda spec, seed, size, make_expert: fake_episode(seed, 4)
+    )
+    collect(TASK, 2, make_expert, image_size=8, home=tmp_path, progress=False)
+    intact = content_digest(load_episodes(TASK, 8, tmp_path))
+    flip_bytes(data_file_of(tmp_path), "actions")
+    report = collect(TASK, 2, make_expert, image_size=8, home=tmp_path, progress=False)
+    assert (report.episodes, report.newly_recorded) == (2, 2)
+    assert "episode_1" in report.replaced_damaged
+    assert content_digest(load_episodes(TASK, 8, tmp_path)) == intact
+
+
+def test_datasets_written_before_checksums_load_and_get_them(fake_dataset, monkeypatch):
+    """Old files (no checksums) still load; collect seals their arrays as they are, in place,
+    without recording anything again."""
+    import cortexmt.collection as collection
+
+    home, written = fake_dataset
+    data_file = data_file_of(home)
+    strip_checksums(data_file)
+    assert not any(every_array(data_file).values())
+    before = load_episodes(TASK, 8, home)
+    assert content_digest(before) == content_digest(load_episodes(TASK, 8, home))
+    np.testing.assert_array_equal(before[1]["actions"], written[1]["actions"])
+
+    def must_not_record(*args):
+        raise AssertionError("an intact dataset is never recorded again")
+
+    monkeypatch.setattr(collection, "record_episode", must_not_record)
+    report = collect(TASK, 2, make_expert, image_size=8, home=home, progress=False)
+    assert (report.episodes, report.newly_recorded, report.checksums_added) == (2, 0, True)
+    assert all(every_array(data_file).values())
+    assert content_digest(load_episodes(TASK, 8, home)) == content_digest(before)
+    again = collect(TASK, 2, make_expert, image_size=8, home=home, progress=False)
+    assert not again.checksums_added
+
+
+def test_the_collect_command_says_it_recorded_a_damaged_dataset_again(
+    tmp_path, monkeypatch, capsys
+):
+    import cortexmt.collection as collection
+    from cortexmt.cli.collect import main
+
+    monkeypatch.setenv("CORTEXMT_HOME", str(tmp_path))
+    monkeypatch.setattr(
+        collection, "record_episode", lambda spec, seed, size, make_expert: fake_episode(seed, 4)
+    )
+    command = ["--tasks", TASK, "--demos", "2", "--image-size", "8"]
+    assert main(command) == 0
+    flip_bytes(data_file_of(tmp_path), "observations/proprio", episode=0)
+    capsys.readouterr()
+    assert main(command) == 0
+    out, err = capsys.readouterr()
+    assert f"| {TASK} | cortexmt/{TASK}/expert-8px-v0 | 2 | 2 |" in out  # 2 recorded again
+    assert "recorded again" in err and "episode_0: array observations/proprio" in err

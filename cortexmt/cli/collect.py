@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE
 from cortexmt.cli import add_tasks_argument
-from cortexmt.collection import collect
+from cortexmt.collection import CollectionReport, collect
 from cortexmt.datasets import DEFAULT_DEMOS, DatasetError, dataset_id, datasets_root
 from cortexmt.envs.experts import make_expert
 from cortexmt.runfolder import recorded_command
@@ -52,6 +52,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"| {report.size_bytes / 2**20:.1f} |",
             flush=True,
         )
+        print_notes(report)
     root = datasets_root()
     print(
         f"\ndatasets in {root}; to read them with Minari: "
@@ -59,6 +60,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         "or cortexmt.datasets.minari_dataset(task)"
     )
     return 0
+
+
+def print_notes(report: CollectionReport) -> None:
+    """Says (on stderr, beside the table) when a dataset on disk was not kept as it was."""
+    if report.replaced_damaged:
+        print(
+            f"{report.task}: recorded again, the old dataset was damaged: "
+            f"{report.replaced_damaged}",
+            file=sys.stderr,
+        )
+    if report.checksums_added:
+        print(
+            f"{report.task}: written before checksums; a Fletcher-32 checksum was added to "
+            "every array in place (arrays unchanged)",
+            file=sys.stderr,
+        )
 
 
 if __name__ == "__main__":
