@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from cortexmt.catalogue import CATALOGUE, Metric
+from cortexmt.metrics import possible_scores
 
 SUFFIX = ".partial.sqlite"
 #: The fields of one episode's record, as the harness's ``run_batch`` writes them.
@@ -232,12 +233,8 @@ def _check_episode(where: str, episode: dict[str, Any], metric: Metric) -> None:
 
 
 def _score_follows(metric: Metric, episode: dict[str, Any]) -> bool:
-    """What the record itself pins down of :func:`~cortexmt.metrics.episode_score`: all of it
-    for success at the last step and scaled returns; for Adroit's count of success steps
-    (not recorded), that a score is 0 or 100, and 100 only with a success at some step."""
-    score = episode["score"]
-    if metric.kind == "last_step_success":
-        return score == 100.0 * episode["success_last"]
-    if metric.kind == "success_steps":
-        return score == 0.0 or (score == 100.0 and episode["success_any"])
-    return math.isclose(score, episode["return"] / metric.return_divisor, rel_tol=1e-9)
+    """The score is one the metric gives this record (the harness wrote both, so exactly)."""
+    return any(
+        math.isclose(episode["score"], score, rel_tol=1e-9)
+        for score in possible_scores(metric, episode)
+    )

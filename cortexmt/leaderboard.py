@@ -7,30 +7,46 @@ Without a folder named, the leaderboard is the one next to the package
 
 A submission is a results file from ``cortexmt-eval`` placed at
 ``leaderboard/submissions/<agent>/<run>.json``. Validation only reads JSON: nothing in a
-submission is ever imported or executed.
+submission is ever imported or executed. The agent a submission names is looked up in the
+registry (its registered class is imported, never constructed) to check its privileged flag.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import re
+import stat
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
+from functools import cache
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from cortexmt.agents import _entry_points
 from cortexmt.catalogue import CATALOGUE
+from cortexmt.evaluation import FIRST_SEED
 from cortexmt.metrics import (
     aggregates,
     mean_and_standard_error,
+    possible_scores,
     task_groups,
 )
 
 TOLERANCE = 1e-6
 KNOWN = frozenset(s.name for s in CATALOGUE.select("known"))
 UNKNOWN = frozenset(s.name for s in CATALOGUE.select("unknown"))
+#: The largest results file read: 27 tasks x 100 episodes with few-shot adaptation records
+#: take under 0.5 MB, so a bigger file is not a results file (and is never read whole).
+MAX_SUBMISSION_BYTES = 4 * 2**20
+MAX_SUBMISSION_SIZE = "4 MiB"
+#: A submission's file name, ``<run>.json``: also the text and target of its README link.
+RUN_FILE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*\.json")
+LAYOUT = "submissions/<agent>/<run>.json"
 
 
 class SubmissionError(ValueError):
@@ -56,13 +72,84 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"{name} is not a number JSON allows")
 
 
-def read_json(path: Path) -> dict[str, Any]:
+def _finite_float(text: str) -> float:
+    """JSON numbers beyond a float's range (``1e400``) parse as infinities: refused, like NaN."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(f"{text} is not a finite number")
+    return value
+
+
+def _finite_int(text: str) -> int:
+    """An integer no float can hold would overflow wherever it is averaged or divided."""
+    value = int(text)
+    if abs(value) > sys.float_info.max:
+        raise ValueError(f"an integer of {len(text)} digits is not a finite number")
+    return value
+
+
+def _too_large(path: Path, size: str) -> SubmissionError:
+    return SubmissionError(
+        f"{path}: larger than {MAX_SUBMISSION_SIZE} ({size}); a results file is at most "
+        f"{MAX_SUBMISSION_BYTES} bytes"
+    )
+
+
+def check_regular_file(path: Path, follow_symlinks: bool = False) -> None:
+    """Refuses anything but a regular file within the size cap, from its type alone and before
+    it is opened: opening a FIFO waits for a writer for ever, a device such as ``/dev/zero``
+    never ends, and a symbolic link in the leaderboard could publish a file from anywhere."""
+    try:
+        info = path.stat() if follow_symlinks else path.lstat()
+    except OSError as error:
+        raise SubmissionError(f"{path}: cannot be read ({error.strerror})") from None
+    if stat.S_ISLNK(info.st_mode):
+        raise SubmissionError(
+            f"{path}: a symbolic link (to {os.readlink(path)}), expected a regular file: "
+            "copy the results file into the leaderboard"
+        )
+    if stat.S_ISDIR(info.st_mode):
+        raise SubmissionError(f"{path}: a folder, not a results file (expected {LAYOUT})")
+    if not stat.S_ISREG(info.st_mode):
+        raise SubmissionError(
+            f"{path}: not a regular file (a FIFO, socket or device), expected a JSON file"
+        )
+    if info.st_size > MAX_SUBMISSION_BYTES:
+        raise _too_large(path, f"{info.st_size} bytes")
+
+
+def _read_capped(path: Path, follow_symlinks: bool) -> bytes:
+    """The file's bytes, never more than the cap (a file may grow after it was checked); a
+    FIFO swapped in after the check is opened without blocking and reads as empty."""
+    check_regular_file(path, follow_symlinks)
+    flags = os.O_RDONLY | os.O_NONBLOCK | (0 if follow_symlinks else os.O_NOFOLLOW)
+    try:
+        with os.fdopen(os.open(path, flags), "rb") as file:
+            data = file.read(MAX_SUBMISSION_BYTES + 1)
+    except OSError as error:
+        raise SubmissionError(f"{path}: cannot be read ({error.strerror})") from None
+    if len(data) > MAX_SUBMISSION_BYTES:
+        raise _too_large(path, f"more than {MAX_SUBMISSION_BYTES} bytes")
+    return data
+
+
+def read_json(path: Path, follow_symlinks: bool = False) -> dict[str, Any]:
+    """A JSON object from a regular file of at most :data:`MAX_SUBMISSION_BYTES`, with no
+    duplicate key and no number that is not finite; ``follow_symlinks`` for files outside a
+    leaderboard (``compare``)."""
+    data = _read_capped(path, follow_symlinks)
     try:
         data = json.loads(
-            path.read_text(), object_pairs_hook=_reject_duplicates, parse_constant=_reject_constant
+            data.decode("utf-8"),
+            object_pairs_hook=_reject_duplicates,
+            parse_constant=_reject_constant,
+            parse_float=_finite_float,
+            parse_int=_finite_int,
         )
-    except (OSError, UnicodeDecodeError, ValueError) as error:
+    except ValueError as error:  # UnicodeDecodeError and JSONDecodeError included
         raise SubmissionError(f"{path}: not valid JSON ({error})") from None
+    except RecursionError:
+        raise SubmissionError(f"{path}: not valid JSON (nested too deeply to parse)") from None
     if not isinstance(data, dict):
         raise SubmissionError(f"{path}: expected a JSON object at the top level")
     return data
@@ -70,23 +157,96 @@ def read_json(path: Path) -> dict[str, Any]:
 
 def check_submission(path: Path, schema: dict[str, Any], in_board: bool = True) -> Submission:
     """Checks one submission; raises :class:`SubmissionError` on the first broken rule.
-    ``in_board=False`` checks a results file that is not (yet) in a leaderboard folder."""
+    ``in_board=False`` checks a results file that is not (yet) in a leaderboard folder
+    (``compare``): a symbolic link is followed, and neither its name, its folder nor its
+    agent's registration is checked, since an unregistered agent object's runs compare too."""
+    if in_board:
+        check_regular_file(path)
+        _check_run_name(path)
+    data = read_json(path, follow_symlinks=not in_board)
+    _check_schema(path, data, schema)
+    if in_board:
+        _check_agent(path, data)
+    _check_split_seeds(path, data)
+    _check_tasks(path, data)
+    _check_episode_scores(path, data)
+    _check_numbers(path, data)
+    _check_adaptation(path, data)
+    return Submission(path, path.stem, data)
+
+
+def _check_schema(path: Path, data: dict[str, Any], schema: dict[str, Any]) -> None:
     import jsonschema
 
-    data = read_json(path)
     errors = sorted(
         jsonschema.Draft202012Validator(schema).iter_errors(data), key=lambda e: list(e.path)
     )
     if errors:
         where = "/".join(str(p) for p in errors[0].path) or "(top level)"
         raise SubmissionError(f"{path}: field {where}: {errors[0].message}")
-    if in_board and path.parent.name != data["agent"]:
+
+
+def _check_run_name(path: Path) -> None:
+    """The file name is the README's link to the file: no character that markdown reads."""
+    if not RUN_FILE.fullmatch(path.name):
+        raise SubmissionError(
+            f"{path}: a results file is named <run>.json, <run> of letters, digits, '_', '.' "
+            f"and '-' starting with a letter or digit; got {path.name!r}"
+        )
+
+
+def _check_agent(path: Path, data: dict[str, Any]) -> None:
+    """The folder is the agent's, and the agent is privileged exactly when its registration
+    says so: a privileged agent listed as an entry would outrank every real one."""
+    if path.parent.name != data["agent"]:
         raise SubmissionError(
             f"{path}: field agent: {data['agent']!r} must match its folder {path.parent.name!r}"
         )
-    _check_tasks(path, data)
-    _check_numbers(path, data)
-    return Submission(path, path.stem, data)
+    try:
+        registered = registered_privileged(data["agent"])
+    except LookupError as error:
+        raise SubmissionError(f"{path}: field agent: {error.args[0]}") from None
+    if data["privileged"] != registered:
+        raise SubmissionError(
+            f"{path}: field privileged: {json.dumps(data['privileged'])}, but agent "
+            f"{data['agent']!r} is registered as {'' if registered else 'not '}privileged"
+        )
+
+
+@cache
+def registered_privileged(agent: str) -> bool:
+    """The ``privileged`` flag of the agent registered as ``agent``: its registered class's
+    (the installed code's, never anything from a submission); the agent is not constructed,
+    so no checkpoint is loaded. Raises ``LookupError`` where there is no flag to read."""
+    points = _entry_points()
+    if agent not in points:
+        raise LookupError(
+            f"{agent!r} is not a registered agent (registered here: {', '.join(sorted(points))})"
+        )
+    try:
+        factory = points[agent].load()
+    except (ImportError, AttributeError) as error:
+        raise LookupError(
+            f"agent {agent!r} ({points[agent].value}) cannot be loaded: {error}"
+        ) from error
+    flag = getattr(factory, "privileged", None)
+    if not isinstance(flag, bool):
+        raise LookupError(
+            f"agent {agent!r} is registered as {points[agent].value}, which declares no "
+            "privileged flag (register the Agent class, or give the factory a bool `privileged`)"
+        )
+    return flag
+
+
+def _check_split_seeds(path: Path, data: dict[str, Any]) -> None:
+    """A split is a fixed range of reset seeds; a file may not name one and run another (the
+    demonstrations' seeds 0, 1, ... are training data, in no split)."""
+    first = FIRST_SEED[data["split"]]
+    if data["first_seed"] != first:
+        raise SubmissionError(
+            f"{path}: field first_seed: {data['first_seed']}, but split {data['split']!r} "
+            f"starts at seed {first} (its episodes run on seeds {first}+i)"
+        )
 
 
 def _check_tasks(path: Path, data: dict[str, Any]) -> None:
@@ -117,6 +277,44 @@ def _check_tasks(path: Path, data: dict[str, Any]) -> None:
 
 def _close(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=TOLERANCE, abs_tol=TOLERANCE)
+
+
+def _check_episode_scores(path: Path, data: dict[str, Any]) -> None:
+    """Each episode's score is its task's metric of its own record, not a number to trust."""
+    for name, entry in data["tasks"].items():
+        metric = CATALOGUE.get(name).metric
+        for index, episode in enumerate(entry["episodes"]):
+            where = f"{path}: field tasks/{name}/episodes/{index}"
+            if episode["success_last"] and not episode["success_any"]:
+                raise SubmissionError(
+                    f"{where}: success_last is true but success_any false (the last step is a step)"
+                )
+            possible = possible_scores(metric, episode)
+            if not any(_close(episode["score"], score) for score in possible):
+                raise SubmissionError(
+                    f"{where}: score {episode['score']}, but the metric ({metric.describe()}) "
+                    f"gives {' or '.join(map(str, possible))} (return {episode['return']}, "
+                    f"success_last {json.dumps(episode['success_last'])}, "
+                    f"success_any {json.dumps(episode['success_any'])})"
+                )
+
+
+def _check_adaptation(path: Path, data: dict[str, Any]) -> None:
+    """A few-shot run records one adaptation per unseen task it ran, and only those."""
+    adaptation = data.get("adaptation")
+    if adaptation is None:
+        return
+    adapted, unseen = set(adaptation["tasks"]), set(data["tasks"]) & UNKNOWN
+    if not adapted:
+        raise SubmissionError(
+            f"{path}: field adaptation/tasks: no adapted task, expected one record per unseen "
+            f"task of the file ({len(unseen)})"
+        )
+    if adapted != unseen:
+        raise SubmissionError(
+            f"{path}: field adaptation/tasks: expected the file's unseen tasks; missing "
+            f"{sorted(unseen - adapted)}, not run {sorted(adapted - unseen)}"
+        )
 
 
 def _check_numbers(path: Path, data: dict[str, Any]) -> None:
@@ -174,13 +372,36 @@ def find_root(root: Path | None = None) -> Path:
     )
 
 
+def _is_folder(path: Path) -> bool:
+    return path.is_dir() and not path.is_symlink()
+
+
 def submissions(root: Path) -> list[Path]:
-    return sorted((root / "submissions").glob("*/*.json"))
+    """Everything in ``submissions/`` and in its agents' folders, results files or not: each
+    is then validated or refused by name, none skipped unseen."""
+    folder = root / "submissions"
+    if not folder.exists() and not folder.is_symlink():
+        return []
+    if not _is_folder(folder):
+        check_regular_file(folder)  # a link is refused as one
+        raise SubmissionError(f"{folder}: not a folder (expected {LAYOUT})")
+    found: list[Path] = []
+    for entry in sorted(folder.iterdir()):
+        found += sorted(entry.iterdir()) if _is_folder(entry) else [entry]
+    return found
+
+
+def _check_board_entry(root: Path, path: Path, schema: dict[str, Any]) -> Submission:
+    """One entry of the leaderboard's submissions: a results file in its agent's folder."""
+    if path.parent == root / "submissions":
+        check_regular_file(path)  # a link or a FIFO is refused as what it is
+        raise SubmissionError(f"{path}: not in an agent's folder (expected {LAYOUT})")
+    return check_submission(path, schema)
 
 
 def check_all_submissions(root: Path) -> list[Submission]:
     schema = read_json(root / "schema.json")
-    return [check_submission(path, schema) for path in submissions(root)]
+    return [_check_board_entry(root, path, schema) for path in submissions(root)]
 
 
 # --- rendering ------------------------------------------------------------------------

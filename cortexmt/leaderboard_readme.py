@@ -51,6 +51,30 @@ def row_statistics(s: Submission, key: str) -> RowStatistics:
     return RowStatistics(mean, error, estimates["mean"], estimates["iqm"])
 
 
+#: What markdown or HTML could read in a table cell, as text: ``<`` and ``&`` as entities
+#: (HTML shown, not run), ``|`` as an entity (a cell never splits), ``[`` and ``]`` escaped (no
+#: link or image), and the backslash and backtick that could undo those escapes.
+_CELL_ESCAPES = str.maketrans(
+    {
+        "&": "&amp;",
+        "<": "&lt;",
+        ">": "&gt;",
+        "|": "&#124;",
+        "\\": "\\\\",
+        "`": "\\`",
+        "[": "\\[",
+        "]": "\\]",
+    }
+)
+
+
+def cell_text(value: object) -> str:
+    """``value`` (text a results file chose: options, hardware, a checkpoint path) as the text
+    of one table cell on one line, so that it can neither break the table nor add a heading,
+    a link or HTML to the README."""
+    return " ".join(str(value).splitlines()).translate(_CELL_ESCAPES)
+
+
 def _bounds(interval: Interval) -> str:
     return f"[{interval.low:.1f}, {interval.high:.1f}]"
 
@@ -103,7 +127,8 @@ def headline_rows(rows: Iterable[Submission]) -> list[Submission]:
 
 
 def _run_link(s: Submission) -> str:
-    return f"[{s.run}](submissions/{s.data['agent']}/{s.path.name})"
+    """The agent and file names are validated to be plain (``RUN_FILE``, the schema)."""
+    return f"[{cell_text(s.run)}](submissions/{s.data['agent']}/{s.path.name})"
 
 
 #: The charts ``render`` draws next to README.md.
@@ -202,10 +227,10 @@ def render_readme(entries: Iterable[Submission]) -> str:
         cells = " | ".join(_cell(a.get(b)) for b in BENCHMARKS)
         statistics = _statistics_cells(s, "tasks_avg", row_statistics(s, "tasks_avg"))
         lines.append(
-            f"| {rank} | {_agent_label(s)} | {_run_link(s)} | "
+            f"| {rank} | {cell_text(_agent_label(s))} | {_run_link(s)} | "
             f"{s.data['split']} | {s.data['episodes_per_task']} | {cells} | "
             f"{_cell(a.get('benchmarks_avg'))} | {statistics} | "
-            f"{hw.get('cpus', '?')} CPUs, {_plural(hw.get('workers', '?'), 'worker')} |"
+            f"{cell_text(_hardware(hw))} |"
         )
     if not known:
         lines.append("| | (no submissions yet) | | | | | | | | | | | |")
@@ -235,6 +260,10 @@ def render_readme(entries: Iterable[Submission]) -> str:
     return "\n".join(lines)
 
 
+def _hardware(hardware: dict) -> str:
+    return f"{hardware.get('cpus', '?')} CPUs, {_plural(hardware.get('workers', '?'), 'worker')}"
+
+
 def _adaptation_label(s: Submission) -> str:
     """How a few-shot run adapted (``te-search, 5 demos``); ``—`` for agents that did not."""
     adaptation = s.data.get("adaptation")
@@ -262,15 +291,15 @@ def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
     for rank, s in zip(ranks, few_shot, strict=True):
         statistics = row_statistics(s, "few_shot_mean")
         lines.append(
-            f"| {rank} | {_agent_label(s)} | {_run_link(s)} | "
-            f"{_adaptation_label(s)} | {_adaptation_seconds(s)} | {s.data['split']} | "
+            f"| {rank} | {cell_text(_agent_label(s))} | {_run_link(s)} | "
+            f"{cell_text(_adaptation_label(s))} | {_adaptation_seconds(s)} | {s.data['split']} | "
             f"{s.data['episodes_per_task']} | "
             f"{_statistics_cells(s, 'few_shot_mean', statistics)} |"
         )
     if not few_shot:
         return lines + ["| | (no submissions yet) | | | | | | | | |"]
     header = " | ".join(
-        f"{'#' + rank if rank != '†' else '†'} {s.run}"
+        f"{'#' + rank if rank != '†' else '†'} {cell_text(s.run)}"
         for rank, s in zip(ranks, few_shot, strict=True)
     )
     lines += [

@@ -29,6 +29,16 @@ def episode_score(metric: Metric, rewards: Sequence[float], successes: Sequence[
     return float(np.sum(rewards)) / metric.return_divisor
 
 
+def possible_scores(metric: Metric, episode: Mapping) -> tuple[float, ...]:
+    """The scores ``metric`` can give an episode whose record (a results file's or the
+    journal's) holds its return and success flags. The last-step and return metrics read
+    only what the record keeps, so they score it as a one-step episode; the Adroit metric
+    counts successful steps, of which the record keeps only whether there was any."""
+    if metric.kind == "success_steps":
+        return (0.0, 100.0) if episode["success_any"] else (0.0,)
+    return (episode_score(metric, [episode["return"]], [episode["success_last"]]),)
+
+
 def task_groups() -> dict[str, list[str]]:
     """The tasks each task-averaged aggregate averages: every known benchmark, "tasks_avg"
     (the 12 known tasks) and "few_shot_mean" (the 15 unseen ones)."""

@@ -15,27 +15,42 @@ from cortexmt.metrics import aggregates, interval_estimates, mean_and_standard_e
 SCHEMA = Path(__file__).parents[1] / "leaderboard" / "schema.json"
 
 
+def episode(task: str, seed: int, score: float) -> dict:
+    """An episode record that ``task``'s metric could have scored ``score``: a DMC return of
+    ``score`` times the divisor; a MetaWorld or Adroit success (at the last step, and on
+    some step) exactly when the score is 100."""
+    metric = CATALOGUE.get(task).metric
+    if metric.kind == "scaled_return":
+        return_, solved = score * metric.return_divisor, False
+    else:
+        return_, solved = 1.0, score == 100.0
+    return {
+        "seed": seed,
+        "score": score,
+        "return": return_,
+        "success_last": solved,
+        "success_any": solved,
+    }
+
+
+def task_entry(task: str, scores, first_seed=500) -> dict:
+    """A task's results: its episodes on seeds ``first_seed``+i with their mean, std and
+    success rate."""
+    eps = [episode(task, first_seed + i, score) for i, score in enumerate(scores)]
+    return {
+        "episodes": eps,
+        "mean": float(np.mean(scores)),
+        "std": float(np.std(scores)),
+        "success_any": 100.0 * float(np.mean([e["success_any"] for e in eps])),
+    }
+
+
 def results(agent="demo", tags=("known",), episodes=3, privileged=False) -> dict:
     rng = np.random.default_rng(0)
-    tasks = {}
-    for spec in [s for tag in tags for s in CATALOGUE.select(tag)]:
-        eps = [
-            {
-                "seed": 500 + i,
-                "score": float(rng.choice([0.0, 100.0])),
-                "return": 1.0,
-                "success_last": False,
-                "success_any": bool(i % 2),
-            }
-            for i in range(episodes)
-        ]
-        scores = [e["score"] for e in eps]
-        tasks[spec.name] = {
-            "episodes": eps,
-            "mean": float(np.mean(scores)),
-            "std": float(np.std(scores)),
-            "success_any": 100.0 * float(np.mean([e["success_any"] for e in eps])),
-        }
+    tasks = {
+        spec.name: task_entry(spec.name, [float(rng.choice([0.0, 100.0])) for _ in range(episodes)])
+        for spec in [s for tag in tags for s in CATALOGUE.select(tag)]
+    }
     return {
         "schema_version": 1,
         "agent": agent,
@@ -100,20 +115,12 @@ def hand_scored(agent="demo", scores=None, aggregates_field=None) -> dict:
     scores = HAND_SCORES if scores is None else scores
     data = results(agent=agent, episodes=2)
     for name, (a, b) in scores.items():
+        eps = [episode(name, 500 + i, score) for i, score in enumerate((a, b))]
         data["tasks"][name] = {
-            "episodes": [
-                {
-                    "seed": 500 + i,
-                    "score": score,
-                    "return": score * 10,
-                    "success_last": False,
-                    "success_any": False,
-                }
-                for i, score in enumerate((a, b))
-            ],
+            "episodes": eps,
             "mean": (a + b) / 2,
             "std": abs(a - b) / 2,  # np.std (ddof=0) of two values
-            "success_any": 0.0,
+            "success_any": 50.0 * sum(e["success_any"] for e in eps),
         }
     data["aggregates"] = dict(HAND_AGGREGATES if aggregates_field is None else aggregates_field)
     return data
@@ -320,11 +327,9 @@ def few_shot_results(demos: int, method="te-search", solved=None) -> dict:
     and the others 0, so the few-shot mean is ``100 * solved / 15``."""
     data = results(agent="adapters", tags=("unknown",))
     if solved is not None:
-        for i, task in enumerate(data["tasks"].values()):
+        for i, task in enumerate(list(data["tasks"])):
             score = 100.0 if i < solved else 0.0
-            for episode in task["episodes"]:
-                episode["score"] = score
-            task["mean"], task["std"] = score, 0.0
+            data["tasks"][task] = task_entry(task, [score] * data["episodes_per_task"])
         data["aggregates"] = aggregates({n: t["mean"] for n, t in data["tasks"].items()})
     records = {
         task: {"seconds": 1.0 + i, "demo_seeds": list(range(demos)), "sha256": "0" * 64}
@@ -358,19 +363,31 @@ def test_few_shot_runs_get_per_task_scores_and_a_demos_count_chart(board):
     assert header == "| task | #1 ft-5 | #2 te-5 | #3 te-1 |"
 
 
-def uniform(agent: str, score: float, privileged=False) -> dict:
-    """A known-tasks run that scores ``score`` on every episode."""
-    return hand_scored(
-        agent=agent,
-        scores=dict.fromkeys(HAND_SCORES, (score, score)),
-        aggregates_field=dict.fromkeys(HAND_AGGREGATES, score),
-    ) | {"privileged": privileged}
+def uniform(agent: str, dmc_score: float, solved=False, privileged=False) -> dict:
+    """A known-tasks run that scores ``dmc_score`` on every DMC episode and 100 (``solved``)
+    or 0 on every other one (the success metrics score nothing in between)."""
+    other = 100.0 if solved else 0.0
+    scores = {
+        n: (dmc_score, dmc_score) if n.startswith("dmc-") else (other, other) for n in HAND_SCORES
+    }
+    field = {
+        "adroit": other,
+        "dmc": dmc_score,
+        "metaworld": other,
+        "benchmarks_avg": (2 * other + dmc_score) / 3,
+        "tasks_avg": (7 * other + 5 * dmc_score) / 12,  # 2 Adroit + 5 MetaWorld, 5 DMC
+    }
+    return hand_scored(agent=agent, scores=scores, aggregates_field=field) | {
+        "privileged": privileged
+    }
 
 
 def test_rows_are_ranked_by_tasks_avg_with_privileged_references_last(board):
-    for agent, score in (("low", 10.0), ("high", 60.0), ("tied", 10.0), ("mid", 30.0)):
+    # Tasks avg (7 x success + 5 x DMC) / 12: high 83.3, mid 12.5, worse 8.3, low and tied 4.2
+    for agent, score in (("low", 10.0), ("tied", 10.0), ("mid", 30.0)):
         write(board, uniform(agent, score), agent=agent)
-    write(board, uniform("oracle", 90.0, privileged=True), agent="oracle")
+    write(board, uniform("high", 60.0, solved=True), agent="high")
+    write(board, uniform("oracle", 100.0, solved=True, privileged=True), agent="oracle")
     write(board, uniform("mid", 20.0), agent="mid", run="worse")
     render(board)
     rows = [
@@ -386,9 +403,10 @@ def test_rows_are_ranked_by_tasks_avg_with_privileged_references_last(board):
         ("| 4", "tied", "[run"),
         ("| †", "oracle †", "[run"),  # a reference above every entry, listed after them
     ]
-    # a constant run: every resample gives the same mean and IQM
+    # a constant run (the oracle's): every resample gives the same mean and IQM
     assert (
-        "| **60.0** ± 0.0 | [60.0, 60.0] | 60.0 [60.0, 60.0] |" in (board / "README.md").read_text()
+        "| **100.0** ± 0.0 | [100.0, 100.0] | 100.0 [100.0, 100.0] |"
+        in (board / "README.md").read_text()
     )
 
 
@@ -480,3 +498,265 @@ def test_committed_leaderboard_is_valid_and_fresh():
     assert render(root, check=True), (
         "leaderboard/README.md is stale: run cortexmt-leaderboard render"
     )
+
+
+# --- issue 16, item 4: what a results file can claim ------------------------------------
+
+#: Stand-ins for registrations: the agents these tests' files name, with the privileged flag
+#: each is registered with. Other names (``expert``, ``random``, ``adapters``) go to the real
+#: registry.
+TEST_AGENTS = {
+    "demo": False,
+    "oracle": True,
+    "other": False,
+    "late": False,
+    "low": False,
+    "high": False,
+    "tied": False,
+    "mid": False,
+}
+
+
+@pytest.fixture(autouse=True)
+def registered_test_agents(monkeypatch):
+    import cortexmt.leaderboard as leaderboard
+
+    real = getattr(leaderboard, "registered_privileged", None)
+    monkeypatch.setattr(
+        leaderboard,
+        "registered_privileged",
+        lambda name: TEST_AGENTS[name] if name in TEST_AGENTS else real(name),
+        raising=False,
+    )
+
+
+def on_seeds(data: dict, split: str, first_seed: int) -> dict:
+    """The same results, claiming ``split`` and run on seeds ``first_seed``+i."""
+    data["split"], data["first_seed"] = split, first_seed
+    for task in data["tasks"].values():
+        for i, episode in enumerate(task["episodes"]):
+            episode["seed"] = first_seed + i
+    return data
+
+
+@pytest.mark.parametrize(
+    "split, first_seed, message",
+    [
+        ("test", 400, "field first_seed: 400, but split 'test' starts at seed 500"),
+        ("test", 0, "field first_seed: 0, but split 'test' starts at seed 500"),  # demo seeds
+        ("val", 500, "field first_seed: 500, but split 'val' starts at seed 400"),
+    ],
+)
+def test_seeds_must_be_those_of_the_split(board, split, first_seed, message):
+    path = write(board, on_seeds(results(), split, first_seed))
+    with pytest.raises(SubmissionError, match=message) as caught:
+        check_submission(path, schema())
+    assert str(path) in str(caught.value)
+    check_submission(write(board, on_seeds(results(), "val", 400), run="val"), schema())
+
+
+def rescored(task: str, **fields) -> dict:
+    """A known-tasks file whose first ``task`` episode has ``fields``; its task's mean, std
+    and success rate and the aggregates recomputed, so only the metric can tell."""
+    data = results()
+    entry = data["tasks"][task]
+    entry["episodes"][0].update(fields)
+    scores = [e["score"] for e in entry["episodes"]]
+    entry["mean"], entry["std"] = float(np.mean(scores)), float(np.std(scores))
+    entry["success_any"] = 100.0 * float(np.mean([e["success_any"] for e in entry["episodes"]]))
+    data["aggregates"] = aggregates({n: t["mean"] for n, t in data["tasks"].items()})
+    return data
+
+
+@pytest.mark.parametrize(
+    "task, fields, message",
+    [
+        (
+            "metaworld-hammer",
+            {"score": 37.5, "success_last": False, "success_any": False},
+            r"score 37.5, but the metric \(100 x success at last step\) gives 0.0",
+        ),
+        (
+            "metaworld-hammer",
+            {"score": 0.0, "success_last": True, "success_any": True},
+            r"score 0.0, but the metric \(100 x success at last step\) gives 100.0",
+        ),
+        (
+            "dmc-walker-walk",
+            {"score": 100.0, "return": 0.0},
+            r"score 100.0, but the metric \(return / 10\) gives 0.0",
+        ),
+        (
+            "adroit-pen",
+            {"score": 100.0, "success_last": False, "success_any": False},
+            r"score 100.0, but the metric \(100 if success on > 20 steps\) gives 0.0",
+        ),
+        (
+            "adroit-pen",
+            {"score": 50.0, "success_last": True, "success_any": True},
+            r"score 50.0, but the metric \(100 if success on > 20 steps\) gives 0.0 or 100.0",
+        ),
+        ("dmc-cheetah-run", {"success_last": True, "success_any": False}, "success_last"),
+    ],
+)
+def test_scores_the_metric_cannot_produce_are_refused(board, task, fields, message):
+    path = write(board, rescored(task, **fields))
+    with pytest.raises(SubmissionError, match=message) as caught:
+        check_submission(path, schema())
+    assert f"{path}: field tasks/{task}/episodes/0" in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    "old, new",
+    [
+        ('"return": 1.0', '"return": 1e400'),  # parses as inf
+        ('"wall_time_s": 1.0', '"wall_time_s": -1e400'),
+        ('"return": 1.0', '"return": 1' + "0" * 400),  # an integer no float holds
+    ],
+)
+def test_non_finite_numbers_are_refused(board, old, new):
+    text = json.dumps(results())
+    path = write(board, None, text=text.replace(old, new, 1))
+    with pytest.raises(SubmissionError, match="not a finite number") as caught:
+        check_submission(path, schema())
+    assert str(path) in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    "agent, claimed, message",
+    [
+        ("expert", False, "privileged: false, but agent 'expert' is registered as privileged"),
+        ("random", True, "privileged: true, but agent 'random' is registered as not privileged"),
+        ("nobody", False, "agent: 'nobody' is not a registered agent"),
+    ],
+)
+def test_privileged_must_match_the_registration(board, agent, claimed, message):
+    path = write(board, results(agent=agent, privileged=claimed), agent=agent)
+    with pytest.raises(SubmissionError, match=message) as caught:
+        check_submission(path, schema())
+    assert str(path) in str(caught.value)
+    check_submission(
+        write(board, results(agent=agent, privileged=claimed), run="x"), schema(), False
+    )
+
+
+def test_a_submission_is_a_regular_file_of_at_most_4_mib(board, tmp_path):
+    outside = tmp_path / "outside.json"
+    outside.write_text(json.dumps(results()))
+    link = board / "submissions" / "demo" / "link.json"
+    link.parent.mkdir(parents=True)
+    link.symlink_to(outside)
+    with pytest.raises(SubmissionError, match="link.json: a symbolic link"):
+        check_submission(link, schema())
+    padded = json.dumps(results()).ljust(4 * 2**20 + 1)  # valid JSON, one byte too many
+    big = write(board, None, run="big", text=padded)
+    with pytest.raises(SubmissionError, match=r"big.json: larger than 4 MiB \(4194305 bytes\)"):
+        check_submission(big, schema())
+    (board / "submissions" / "demo" / "folder.json").mkdir()
+    with pytest.raises(SubmissionError, match="folder.json: a folder, not a results file"):
+        check_submission(board / "submissions" / "demo" / "folder.json", schema())
+
+
+def test_a_fifo_is_refused_without_opening_it(board):
+    import contextlib
+    import os
+    import threading
+
+    fifo = board / "submissions" / "demo" / "fifo.json"
+    fifo.parent.mkdir(parents=True)
+    os.mkfifo(fifo)
+
+    def release_a_blocked_reader():
+        """Code that opened the FIFO would wait for a writer for ever: open one after a
+        while so that such code ends (and the test fails) instead of hanging."""
+        with contextlib.suppress(OSError):  # no reader waiting: nothing to release
+            os.close(os.open(fifo, os.O_WRONLY | os.O_NONBLOCK))
+
+    timer = threading.Timer(5.0, release_a_blocked_reader)
+    timer.daemon = True
+    timer.start()
+    try:
+        with pytest.raises(SubmissionError, match="fifo.json: not a regular file"):
+            check_submission(fifo, schema())
+    finally:
+        timer.cancel()
+
+
+def test_dev_zero_and_deep_nesting_end_in_clear_errors(board, capsys):
+    with pytest.raises(SubmissionError, match="/dev/zero: not a regular file"):
+        check_submission(Path("/dev/zero"), schema(), in_board=False)
+    other = write(board, results())
+    assert main(["compare", "/dev/zero", str(other), "--root", str(board)]) == 1
+    assert "/dev/zero: not a regular file" in capsys.readouterr().err
+    for run, text in (("lists", "[" * 100_000), ("objects", '{"a": ' * 100_000)):
+        path = write(board, None, run=run, text=text)
+        with pytest.raises(SubmissionError, match=f"{run}.json: not valid JSON .*nested too deep"):
+            check_submission(path, schema())
+
+
+@pytest.mark.parametrize(
+    "place, message",
+    [
+        ("demo/run.JSON", "a results file is named <run>.json"),
+        ("demo/notes.txt", "a results file is named <run>.json"),
+        ("demo/a|b.json", "a results file is named <run>.json"),
+        ("demo/nested/run.json", "a folder, not a results file"),
+        ("run.json", "not in an agent's folder"),
+    ],
+)
+def test_every_file_under_submissions_is_validated_or_refused(board, place, message):
+    write(board, results(), run="good")
+    path = board / "submissions" / place
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(results()))
+    refused = path.parent if place.count("/") == 2 else path  # a nested folder: the folder
+    with pytest.raises(SubmissionError, match=re.escape(f"{refused}: ") + ".*" + message):
+        check_all_submissions(board)
+    assert main(["validate", "--root", str(board)]) == 1
+
+
+def test_text_that_reaches_the_readme_is_escaped(board):
+    hostile = "x | y\n# Injected heading\n<script>alert(1)</script> [click](http://evil.example)"
+    data = results()
+    data["agent_options"] = {"note": hostile}
+    data["hardware"] = {"cpus": "<img src=x onerror=alert(1)>", "workers": "2 | 3\n## Also"}
+    data["checkpoint"] = {"path": "weights/a|b<i>.safetensors", "sha256": "0" * 64}
+    write(board, data)
+    few_shot = few_shot_results(5)
+    few_shot["adaptation"]["method"] = "te|search <b>bold</b>"
+    write(board, few_shot, agent="adapters", run="fs")
+    render(board)
+    text = (board / "README.md").read_text()
+    for raw in ("<script>", "<img", "<i>", "<b>", "[click]("):
+        assert raw not in text, raw
+    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in text  # shown, not run
+    lines = text.splitlines()
+    assert not [line for line in lines if line.startswith(("# Injected", "## Also"))]
+    for header in ("| # | agent | run | split |", "| # | agent | run | adaptation |"):
+        start = next(i for i, line in enumerate(lines) if line.startswith(header))
+        row = lines[start + 2]
+        assert row.count("|") == lines[start].count("|"), row  # no cell split, none added
+        assert lines[start + 3] == "", lines[start + 3]  # the row ends where it should
+
+
+def test_a_few_shot_file_must_record_its_adapted_tasks(board):
+    data = few_shot_results(5)
+    data["adaptation"]["tasks"] = {}
+    path = write(board, data, agent="adapters")
+    with pytest.raises(SubmissionError, match="field adaptation/tasks: no adapted task") as caught:
+        check_submission(path, schema())
+    assert str(path) in str(caught.value)
+    data = few_shot_results(5)
+    data["adaptation"]["tasks"].pop("metaworld-door-open")
+    path = write(board, data, agent="adapters")
+    with pytest.raises(SubmissionError, match=r"missing \['metaworld-door-open'\]"):
+        check_submission(path, schema())
+
+
+def test_a_linked_submissions_folder_is_refused(board, tmp_path):
+    elsewhere = tmp_path / "elsewhere"
+    (board / "submissions").rename(elsewhere)
+    write(elsewhere.parent / "leaderboard-copy", results())  # a valid file behind the link
+    (board / "submissions").symlink_to(elsewhere.parent / "leaderboard-copy" / "submissions")
+    with pytest.raises(SubmissionError, match="submissions: a symbolic link"):
+        check_all_submissions(board)
