@@ -420,6 +420,8 @@ def test_readme_tells_how_to_submit(board):
         "--out leaderboard/submissions/<agent>/<run>.json",
         "`cortexmt-leaderboard validate` checks",
         "recomputing from the per-episode",
+        "`first_seed` that of the `split`",
+        "at most 4 MiB",
         "`cortexmt-leaderboard render`",
         "`cortexmt-leaderboard compare A.json B.json`",
         "paired standard error",
