@@ -166,3 +166,21 @@ def test_frozen_encoder_agents_run_in_the_harness(agent, tmp_path):
     two = dataclasses.replace(one, workers=2)
     spread = evaluate(two, tmp_path / "two.json", progress=False)
     assert spread["tasks"][task]["episodes"] == alone["tasks"][task]["episodes"]
+
+
+@pytest.mark.parametrize(
+    "agent, card",
+    [("adapters", "adapters-cpu.json"), ("single-task-cls", "single-task-cls-cpu.json")],
+)
+def test_an_agent_reports_how_its_checkpoint_was_trained(agent, card):
+    """Results files carry the training run's configuration (seed included), so runs of one
+    recipe on several training seeds can be grouped."""
+    import json
+
+    from cortexmt.agents import load_agent
+    from cortexmt.policies.encoders import WEIGHTS_DIR
+
+    training = load_agent(agent).config()["training"]
+    model_card = json.loads((WEIGHTS_DIR / card).read_text())
+    assert training["train"] == model_card["train"]
+    assert training["commit"] == model_card["trained_at_commit"]

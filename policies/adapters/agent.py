@@ -30,7 +30,7 @@ from cortexmt.policies.adapters.adaptation import (
 )
 from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
 from cortexmt.policies.imitation.features import FrameHistory
-from cortexmt.policies.imitation.policy_files import load_agent_checkpoint
+from cortexmt.policies.imitation.policy_files import load_agent_checkpoint, training_record
 
 WEIGHTS_DIR = Path(__file__).resolve().parent.parent / "weights"
 DEFAULT_CHECKPOINT = WEIGHTS_DIR / "adapters-cpu.safetensors"
@@ -78,6 +78,7 @@ class AdaptersAgent(Agent):
             "search": asdict(self.search),
             "finetune": asdict(self.finetuning),
             **self.policy.config.to_dict(),
+            "training": training_record(self.metadata),
         }
 
     def task_embedding(self, task: TaskInfo) -> torch.Tensor:

@@ -94,3 +94,14 @@ def load_agent_checkpoint(checkpoint: str | None, default: Path, model_class: ty
         )
     policy, metadata = load_policy(path, model_class)
     return path, policy, metadata
+
+
+def training_record(metadata: dict[str, Any]) -> dict[str, Any] | None:
+    """How a checkpoint was trained, as its training run recorded it (run configuration with
+    its seed, epoch, commit): what a results file carries so that runs of one recipe on
+    different training seeds can be told apart and grouped. ``None`` for a checkpoint
+    saved outside a training run."""
+    extra = metadata.get("extra") or {}
+    if "train" not in extra:
+        return None
+    return {"train": extra["train"], "epoch": extra.get("epoch"), "commit": extra.get("commit")}

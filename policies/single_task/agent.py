@@ -11,7 +11,7 @@ import torch
 
 from cortexmt.agents import Agent, TaskInfo
 from cortexmt.policies.imitation.features import FrameHistory
-from cortexmt.policies.imitation.policy_files import load_agent_checkpoint
+from cortexmt.policies.imitation.policy_files import load_agent_checkpoint, training_record
 from cortexmt.policies.single_task.modeling_single_task import SingleTaskPolicies
 
 DEFAULT_CHECKPOINT = (
@@ -30,7 +30,11 @@ class SingleTaskAgent(Agent):
         self._history = FrameHistory()
 
     def config(self) -> dict[str, Any]:
-        return {"checkpoint": str(self.path), **self.policy.config.to_dict()}
+        return {
+            "checkpoint": str(self.path),
+            **self.policy.config.to_dict(),
+            "training": training_record(self.metadata),
+        }
 
     def reset(
         self, task: TaskInfo, seeds: Sequence[int], simulators: Sequence[Any] | None = None
