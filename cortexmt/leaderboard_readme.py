@@ -5,6 +5,7 @@ with the charts (``cortexmt-leaderboard render``)."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -131,6 +132,73 @@ def _run_link(s: Submission) -> str:
     return f"[{cell_text(s.run)}](submissions/{s.data['agent']}/{s.path.name})"
 
 
+#: Fields of a training run's configuration that differ between the runs of one recipe:
+#: the seed, and the checkpoint a run started from (each seed's own warm-up).
+PER_SEED_FIELDS = ("seed", "init_from")
+
+
+def recipe(s: Submission) -> str | None:
+    """What a run shares with the other training seeds of its recipe: agent, evaluation
+    (split, episodes, options, adaptation) and the agent's and training run's configuration
+    without :data:`PER_SEED_FIELDS`. ``None`` for a run whose agent records no training."""
+    config = dict(s.data["config"])
+    training = config.pop("training", None)
+    if not training or "seed" not in training.get("train", {}):
+        return None
+    config.pop("checkpoint", None)
+    adaptation = s.data.get("adaptation") or {}
+    shared = {
+        "agent": s.data["agent"],
+        "evaluation": [s.data[k] for k in ("split", "first_seed", "episodes_per_task")],
+        "options": s.data.get("agent_options") or {},
+        "adaptation": [adaptation.get("method"), adaptation.get("demos")],
+        "config": config,
+        "train": {k: v for k, v in training["train"].items() if k not in PER_SEED_FIELDS},
+    }
+    return json.dumps(shared, sort_keys=True)
+
+
+def seed_groups(rows: Iterable[Submission]) -> list[list[Submission]]:
+    """Runs of one recipe on two or more training seeds (one run per seed: the first in
+    ``rows``' order), by seed, groups in the order of their first run: the rows the paper
+    prints as mean ± std over training runs."""
+    groups: dict[str, dict[int, Submission]] = {}
+    for s in rows:
+        key = recipe(s)
+        if key is not None:
+            seed = s.data["config"]["training"]["train"]["seed"]
+            groups.setdefault(key, {}).setdefault(seed, s)
+    return [[runs[seed] for seed in sorted(runs)] for runs in groups.values() if len(runs) >= 2]
+
+
+def _recipe_label(s: Submission) -> str:
+    """The agent with its training preset (where it has one) and few-shot adaptation."""
+    preset = s.data["config"]["training"]["train"].get("preset")
+    parts = [s.data["agent"]] + ([preset] if preset else [])
+    if s.data.get("adaptation"):
+        parts.append(f"({_adaptation_label(s)})")
+    return " ".join(parts)
+
+
+def _seed_group_lines(groups: list[list[Submission]], key: str) -> list[str]:
+    lines = [
+        "| agent | split | episodes/task | training seeds | headline, mean ± std over seeds "
+        "| runs |",
+        "|---|---|---|---|---|---|",
+    ]
+    for runs in groups:
+        first = runs[0]
+        scores = [r.data["aggregates"][key] for r in runs]
+        seeds = ", ".join(str(r.data["config"]["training"]["train"]["seed"]) for r in runs)
+        lines.append(
+            f"| {cell_text(_recipe_label(first))} | {first.data['split']} | "
+            f"{first.data['episodes_per_task']} | {seeds} | "
+            f"**{np.mean(scores):.1f}** ± {np.std(scores, ddof=1):.1f} | "
+            f"{', '.join(_run_link(r) for r in runs)} |"
+        )
+    return lines
+
+
 #: The charts ``render`` draws next to README.md.
 PER_TASK_CHART = "per_task.png"
 PROFILE_CHART = "performance_profile.png"
@@ -239,6 +307,23 @@ def render_readme(entries: Iterable[Submission]) -> str:
     if not known:
         lines.append("| | (no submissions yet) | | | | | | | | | | | |")
     lines += ["", "## Unseen tasks (few-shot setting)", ""] + _few_shot_tables(few_shot)
+    grouped = [
+        (key, seed_groups(rows))
+        for key, rows in (("tasks_avg", known), ("few_shot_mean", few_shot))
+    ]
+    if any(groups for _, groups in grouped):
+        lines += [
+            "",
+            "## Over training seeds",
+            "",
+            "Runs of one recipe (agent, evaluation, agent and training configuration) on",
+            "several training seeds, as the paper reports its rows: the mean of their headline",
+            "scores (Tasks avg; few-shot mean) ± their standard deviation over seeds (n - 1).",
+            "",
+        ]
+        for key, groups in grouped:
+            if groups:
+                lines += _seed_group_lines(groups, key) + [""]
     if known or few_shot:
         lines += [
             "",

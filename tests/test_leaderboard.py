@@ -762,3 +762,37 @@ def test_a_linked_submissions_folder_is_refused(board, tmp_path):
     (board / "submissions").symlink_to(elsewhere.parent / "leaderboard-copy" / "submissions")
     with pytest.raises(SubmissionError, match="submissions: a symbolic link"):
         check_all_submissions(board)
+
+
+def test_runs_of_one_recipe_on_several_training_seeds_are_grouped(board):
+    def trained(seed, preset="c-middle-c-top", lr=3e-4):
+        scores = {name: (100.0 * (seed % 2), 0.0) for name in HAND_SCORES}
+        means = {name: sum(pair) / 2 for name, pair in scores.items()}
+        data = hand_scored(scores=scores, aggregates_field=aggregates(means))
+        train = {"preset": preset, "lr": lr, "seed": seed, "init_from": f"warm-s{seed}"}
+        data["config"] = {
+            "middle": "c",
+            "checkpoint": f"s{seed}.safetensors",
+            "training": {"train": train},
+        }
+        return data
+
+    for seed in (0, 1, 2):
+        write(board, trained(seed), run=f"f-s{seed}")
+    write(board, trained(1, lr=1e-4), run="f-other-lr-s1")  # another recipe: alone, no group
+    write(board, trained(0, preset="no-adapters"), run="b-s0")
+    render(board)
+    text = (board / "README.md").read_text()
+    section = text[text.index("## Over training seeds") :].split("\n## ")[0]
+    rows = [line for line in section.splitlines() if line.startswith("| demo")]
+    assert len(rows) == 1, rows
+    # Tasks avg 0, 50, 0 over seeds 0, 1, 2: mean 16.7, sample std 50 / sqrt(3) = 28.9
+    assert "**16.7** ± 28.9" in rows[0]
+    assert "| 0, 1, 2 |" in rows[0] and "f-other-lr-s1" not in rows[0]
+    assert "demo c-middle-c-top" in rows[0]
+
+
+def test_no_seed_table_without_runs_on_several_seeds(board):
+    write(board, results())
+    render(board)
+    assert "## Over training seeds" not in (board / "README.md").read_text()
