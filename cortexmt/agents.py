@@ -25,6 +25,19 @@ from cortexmt.catalogue import CATALOGUE, TaskSpec
 ENTRY_POINT_GROUP = "cortexmt.agents"
 
 
+class AgentError(RuntimeError):
+    """A registered agent that cannot be made: its module or constructor raised, or its
+    factory returned something that is not an :class:`Agent`. Its message names the agent
+    and its entry point, so that a user's package is found without a traceback."""
+
+
+def describe_error(error: BaseException) -> str:
+    """``error`` in one line (type and the first line of its message), for messages that
+    quote an exception raised by someone else's code."""
+    lines = str(error).strip().splitlines()
+    return f"{type(error).__name__}: {lines[0]}" if lines else type(error).__name__
+
+
 @dataclass(frozen=True)
 class TaskInfo:
     """What an agent is told about the task it is about to act in."""
@@ -115,14 +128,19 @@ def load_agent(name: str, checkpoint: str | None = None, **options: str) -> Agen
     """Instantiates the agent registered as ``name``.
 
     ``options`` (strings, from ``cortexmt-eval --agent-option KEY=VALUE``) go to the agent's
-    constructor as keyword arguments; an agent that does not take one says so.
+    constructor as keyword arguments; an agent that does not take one says so (``ValueError``).
+    Whatever the agent's own code raises becomes an :class:`AgentError` naming it.
     """
     points = _entry_points()
     if name not in points:
         raise KeyError(
             f"no agent named {name!r}; registered agents: {', '.join(sorted(points)) or 'none'}"
         )
-    factory = points[name].load()
+    where = f"agent {name!r} ({points[name].value})"
+    try:
+        factory = points[name].load()
+    except Exception as error:
+        raise AgentError(f"{where} could not be imported: {describe_error(error)}") from error
     if options:
         import inspect
 
@@ -134,7 +152,11 @@ def load_agent(name: str, checkpoint: str | None = None, **options: str) -> Agen
                 f"agent {name!r} takes no option {unknown[0]!r} "
                 f"(its options: {', '.join(takes) or 'none'})"
             )
-    agent = factory(checkpoint=checkpoint, **options)
+    try:
+        agent = factory(checkpoint=checkpoint, **options)
+    except Exception as error:
+        raise AgentError(f"{where} could not be made: {describe_error(error)}") from error
     if not isinstance(agent, Agent):
-        raise TypeError(f"agent {name!r} ({points[name].value}) did not return a cortexmt Agent")
+        got = type(agent).__name__
+        raise AgentError(f"{where} did not return a cortexmt Agent (got {got})")
     return agent

@@ -2,18 +2,21 @@
 
 The expert comes from the caller (``make_expert``: the CLI passes the shipped ones), so the
 core names none. Collection is resumable: every finished episode is staged as its own
-``.npz`` (no pickle), written atomically; a re-run skips staged episodes, and the dataset is
-assembled only when all are present, then moved into place in one rename.
+``.npz`` (no pickle), written atomically; a re-run skips staged episodes (recording a damaged
+one again), and the dataset is assembled only when all are present, then moved into place in
+one rename.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import shutil
 import tempfile
 import warnings
+import zipfile
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -43,6 +46,8 @@ from cortexmt.provenance import cortexmt_home, git_commit
 #: ones). Collection runs it in worker processes, so it must be picklable (a module-level
 #: function): the core names no expert of its own.
 ExpertFactory = Callable[[str], Any]
+
+log = logging.getLogger(__name__)
 
 
 def record_episode(
@@ -114,10 +119,32 @@ def _load_npz(path: Path) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as data:
             return {key: data[key] for key in data.files}
-    except (OSError, ValueError, EOFError) as error:
-        raise DatasetError(
-            f"staged episode {path} is unreadable ({error}); delete it to redo it"
-        ) from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise DatasetError(f"staged episode {path} is unreadable ({error})") from None
+
+
+def _staged_episode(path: Path) -> dict[str, np.ndarray] | None:
+    """The episode staged at ``path``, or ``None`` to record it: none is there, or the one
+    there is damaged (cut short, or a byte changed: the zip's CRC), which is said and
+    removed. Recorded again rather than refused: a staged file is this module's own cache of
+    a deterministic rollout, so recording it gives the same episode back and asks the user
+    nothing (a grown dataset is still checked against the episodes it held)."""
+    if not path.exists():
+        return None
+    try:
+        return _load_npz(path)
+    except DatasetError as error:
+        log.warning("%s; recording it again", error)
+        path.unlink()
+        return None
+
+
+def _just_recorded(path: Path) -> dict[str, np.ndarray]:
+    """An episode staged a moment ago: unreadable now, the disk is at fault, not the cache."""
+    try:
+        return _load_npz(path)
+    except DatasetError as error:
+        raise DatasetError(f"{error} right after recording; is its disk full or failing?") from None
 
 
 @dataclass(frozen=True)
@@ -184,10 +211,14 @@ def collect(
                 f"the {spec.name} expert solved only {len(kept)} episodes of seeds "
                 f"{DEMO_FIRST_SEED}..{DEMO_SEED_LIMIT - 1}; {demos} were asked for"
             )
-        missing = [s for s in seeds if not _staged_path(staging, s).exists()]
+        staged = {s: _staged_episode(_staged_path(staging, s)) for s in seeds}
+        missing = [s for s, episode in staged.items() if episode is None]
         _record(spec.name, missing, image_size, staging, workers, progress, make_expert)
         newly_recorded += len(missing)
-        episodes = [_load_npz(_staged_path(staging, s)) for s in seeds]
+        episodes = [
+            staged[s] if staged[s] is not None else _just_recorded(_staged_path(staging, s))
+            for s in seeds
+        ]
         kept.extend(e for e in episodes if _is_demonstration(spec, e))
         next_seed = seeds[-1] + 1
     if not _starts_with(kept, previous):

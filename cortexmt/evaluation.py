@@ -5,38 +5,52 @@ in fixed lockstep batches of one task, so a score never depends on scheduling. F
 batches are journalled (one SQLite transaction each, :mod:`cortexmt.journal`) next to the
 output file; an interrupted run picks up from the journal and never recomputes a finished
 episode, provided it plays the same weights (the journal holds the checkpoint's hash).
+
+Whatever goes wrong is an :class:`EvaluationError` naming agent, task and step (or the file):
+an agent that raises, hangs past ``step_timeout`` or reads pixels it declared it does not
+need; a worker process that dies twice on one batch (once is reported and the batch played
+again). Worker processes never outlive the run that started them.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import platform
+import signal
 import sys
 import tempfile
+import threading
 import time
-from collections.abc import Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import closing, contextmanager, nullcontext
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from cortexmt import fewshot
-from cortexmt.agents import Agent, TaskInfo, load_agent
+from cortexmt.agents import Agent, AgentError, TaskInfo, describe_error, load_agent
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, DEFAULT_IMAGE_SIZE
 from cortexmt.journal import Journal
 from cortexmt.metrics import aggregates, episode_score
 from cortexmt.provenance import git_commit
+from cortexmt.workers import (
+    WorkerError,
+    capped_by_user,
+    play_in_workers,
+    usable_cores,
+)
 
 SCHEMA_VERSION = 1
 FIRST_SEED = {"val": 400, "test": 500}
+
+log = logging.getLogger(__name__)
 
 
 class EvaluationError(RuntimeError):
@@ -64,6 +78,9 @@ class EvalConfig:
     #: among the workers. Floating-point sums depend on the thread count, so a torch agent's
     #: episodes are bit-identical across ``workers`` only at one fixed ``threads``.
     threads: int | None = None
+    #: Seconds an agent's ``act`` (or ``reset``) may take before the run stops naming agent,
+    #: task and step (``None``: no limit). It changes no episode, so no journal holds it.
+    step_timeout: float | None = None
     command: str = ""
 
     def __post_init__(self) -> None:
@@ -79,6 +96,8 @@ class EvalConfig:
             raise ValueError("workers and batch_size must be >= 1")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
+        if self.step_timeout is not None and not self.step_timeout > 0:  # NaN included
+            raise ValueError(f"step_timeout must be > 0 seconds, got {self.step_timeout}")
         for task in self.tasks:
             CATALOGUE.get(task)
 
@@ -113,7 +132,13 @@ class EvalConfig:
         return {**shared, "commit": git_commit()}
 
     def threads_per_process(self) -> int:
-        return self.threads or max(1, (os.cpu_count() or 1) // self.workers)
+        """``threads``, else the cores shared among the workers, or fewer if the user set
+        fewer (``OMP_NUM_THREADS``). A larger value the user set is not kept: it is one
+        process's count (``cortexmt-train``'s, say), and each of K workers taking it would
+        oversubscribe the cores K-fold."""
+        if self.threads is not None:
+            return self.threads
+        return capped_by_user(max(1, usable_cores() // self.workers))
 
 
 def checkpoint_path(checkpoint: str | None, agent: Agent) -> str | None:
@@ -160,8 +185,68 @@ _AGENTS: dict[tuple, Agent] = {}
 def _agent(name: str, checkpoint: str | None, options: tuple[tuple[str, str], ...] = ()) -> Agent:
     key = (name, checkpoint, options)
     if key not in _AGENTS:
-        _AGENTS[key] = load_agent(name, checkpoint, **dict(options))
+        _AGENTS[key] = _load(name, checkpoint, options)
     return _AGENTS[key]
+
+
+def _load(name: str, checkpoint: str | None, options: tuple[tuple[str, str], ...]) -> Agent:
+    """:func:`load_agent`, an agent's own failure to start made an :class:`EvaluationError`
+    (the registry's refusals, an unknown name or option, stay ``KeyError``/``ValueError``)."""
+    try:
+        return load_agent(name, checkpoint, **dict(options))
+    except AgentError as error:
+        raise EvaluationError(str(error)) from error
+
+
+class _StepTimeout(BaseException):
+    """Raised into an agent's call when its time is up: not an ``Exception``, so that an
+    agent's own ``except Exception`` cannot swallow it."""
+
+
+@contextmanager
+def _time_limit(seconds: float | None):
+    """Raises :class:`_StepTimeout` into the block once it has run ``seconds`` (a SIGALRM
+    timer: this process's main thread only; ``None``: no limit)."""
+    if seconds is None:
+        yield
+        return
+
+    def expire(signum, frame):
+        raise _StepTimeout
+
+    previous = signal.signal(signal.SIGALRM, expire)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _call_agent(method: Callable, arguments: tuple, where: str, timeout: float | None) -> Any:
+    """``method(*arguments)`` (an agent's ``reset`` or ``act``), whatever goes wrong in it an
+    :class:`EvaluationError` saying ``where``: the agent's own error in one line (its
+    traceback stays the error's cause), a call that outlasts ``timeout``, or a read of the
+    pixels an agent declaring ``needs_pixels = False`` is not given."""
+    name = method.__name__
+    try:
+        with _time_limit(timeout):
+            return method(*arguments)
+    except _StepTimeout:
+        raise EvaluationError(
+            f"{where}: {name} did not return within the step timeout ({timeout:g} s)"
+        ) from None
+    except EvaluationError:
+        raise
+    except KeyError as error:
+        if error.args == ("pixels",) and not method.__self__.needs_pixels:
+            raise EvaluationError(
+                f"{where}: {name} read observations['pixels'], but the agent declares "
+                "needs_pixels = False, so none are rendered (declare needs_pixels = True)"
+            ) from error
+        raise EvaluationError(f"{where}: {name} raised {describe_error(error)}") from error
+    except Exception as error:
+        raise EvaluationError(f"{where}: {name} raised {describe_error(error)}") from error
 
 
 def check_actions(actions: Any, batch: int, agent: str, task: str, step: int) -> np.ndarray:
@@ -185,10 +270,12 @@ def run_batch(
     video_path: str | None = None,
     agent_options: tuple[tuple[str, str], ...] = (),
     adaptation: str | None = None,
+    step_timeout: float | None = None,
 ) -> list[dict[str, Any]]:
     """Plays one lockstep batch of episodes; returns one record per episode.
 
     With ``video_path``, the batch's first episode is also written there as an mp4.
+    ``step_timeout``: the seconds each of the agent's calls may take.
     """
     import gymnasium as gym
 
@@ -209,13 +296,16 @@ def run_batch(
     try:
         observations = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds, strict=True)]
         simulators = [env.unwrapped for env in envs] if agent.privileged else None
-        agent.reset(info, list(seeds), simulators)
+        where = f"agent {agent_name!r} on {task}"
+        reset = (info, list(seeds), simulators)
+        _call_agent(agent.reset, reset, f"{where}, reset for seeds {list(seeds)}", step_timeout)
         rewards = np.zeros((len(envs), spec.horizon))
         successes = np.zeros((len(envs), spec.horizon), dtype=bool)
         frames = [envs[0].render()] if record_video else []
         for step in range(spec.horizon):
             batch = {key: np.stack([o[key] for o in observations]) for key in observations[0]}
-            actions = check_actions(agent.act(batch), len(envs), agent_name, task, step)
+            output = _call_agent(agent.act, (batch,), f"{where}, step {step}", step_timeout)
+            actions = check_actions(output, len(envs), agent_name, task, step)
             for row, env in enumerate(envs):
                 observation, reward, _, _, step_info = env.step(actions[row])
                 observations[row] = observation
@@ -274,26 +364,21 @@ def _run_batches(
             video(task, seeds),
             config.agent_options,
             adaptations.get(task),
+            config.step_timeout,
         )
         for task, seeds in pending
     ]
-    threads = config.threads_per_process()
     if config.workers == 1:
         with _torch_threads(config.threads):
             for args in arguments:
                 yield args[2], args[3], run_batch(*args)
         return
-    # Fresh processes: GL contexts and simulators must not be forked.
-    with ProcessPoolExecutor(
-        config.workers,
-        mp_context=get_context("spawn"),
-        initializer=share_cores,
-        initargs=(threads, config.threads is not None),
-    ) as pool:
-        futures = {pool.submit(run_batch, *args): args for args in arguments}
-        for future in as_completed(futures):
-            args = futures[future]
-            yield args[2], args[3], future.result()
+    sharing = (config.threads_per_process(), config.threads is not None)
+    try:
+        for args, episodes in play_in_workers(run_batch, arguments, config.workers, sharing):
+            yield args[2], args[3], episodes
+    except WorkerError as error:
+        raise EvaluationError(str(error)) from None
 
 
 @contextmanager
@@ -309,23 +394,6 @@ def _torch_threads(threads: int | None):
         yield
     finally:
         torch.set_num_threads(before)
-
-
-def share_cores(threads: int, exact: bool = False) -> None:
-    """Worker initialiser: each worker's math libraries get its share of the cores.
-
-    Left at their default (every core), torch's threads in K workers oversubscribe the
-    machine; on 2 cores and 2 workers that made pixel-agent episodes ~10x slower. A value
-    the user set in the environment is kept, unless ``exact`` (a ``--threads`` asked for).
-    """
-    for name in ("OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-        if exact:
-            os.environ[name] = str(threads)
-        else:
-            os.environ.setdefault(name, str(threads))
-    torch = sys.modules.get("torch")  # already imported: the variable came too late for it
-    if torch is not None:
-        torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
 
 
 def evaluate(
@@ -351,11 +419,12 @@ def _evaluate(
             f"an Agent object is scored in this process: workers must be 1, got {config.workers}"
             " (register the agent to fan out over processes)"
         )
+    _check_before_playing(config, out)
     # Taken first, so that a second process on this --out is refused before loading anything.
     with Journal(out, config.batches()).open() as journal:
         # Fail early on a bad name or option; in-process batches reuse this instance.
         if agent is None:
-            agent = load_agent(config.agent, config.checkpoint, **dict(config.agent_options))
+            agent = _load(config.agent, config.checkpoint, config.agent_options)
         checkpoint = checkpoint_record(checkpoint_path(config.checkpoint, agent))
         journal.resume(config.fingerprint(checkpoint))
         _AGENTS.clear()
@@ -374,6 +443,24 @@ def _evaluate(
     return results
 
 
+def _check_before_playing(config: EvalConfig, out: Path) -> None:
+    """Refuses at once what would otherwise fail later: a checkpoint that is not there
+    (found when hashed, after loading) and an ``out`` that is a folder (found when the
+    results are written, after the whole run); a step timeout where no timer can run."""
+    if config.checkpoint is not None and not Path(config.checkpoint).is_file():
+        what = "a folder, not a file" if Path(config.checkpoint).is_dir() else "no such file"
+        raise EvaluationError(f"checkpoint {config.checkpoint}: {what}")
+    if out.is_dir():
+        example = out / f"{config.agent}-{config.split}.json"
+        raise EvaluationError(f"--out {out} is a folder; name the results file, e.g. {example}")
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    if config.step_timeout is not None and config.workers == 1 and not in_main_thread:
+        raise ValueError(
+            "step_timeout times in-process batches from the main thread only: call from it, "
+            "or use workers >= 2"
+        )
+
+
 def _adapt(config: EvalConfig, agent: Agent, out: Path) -> tuple[dict | None, dict[str, str]]:
     """Few-shot setting: the adaptation's record for the results, and each adapted task's
     file; ``(None, {})`` outside it."""
@@ -390,17 +477,22 @@ def _play(
 ) -> None:
     """Plays the batches the journal lacks, journalling each as it finishes."""
     from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
 
     pending = [b for b in config.batches() if b not in journal.done]
     total = len(config.tasks) * config.episodes
-    with tqdm(
+    bar = tqdm(
         total=total,
         initial=total - sum(len(s) for _, s in pending),
         unit="ep",
         desc=config.agent,
         disable=not progress,
-    ) as bar:
-        for task, seeds, episodes in _run_batches(config, pending, adaptations):
+    )
+    # Reports (a worker's death) go above the bar, not into it.
+    reports = logging_redirect_tqdm() if progress else nullcontext()
+    # Closed however the loop ends, so that its workers are stopped at once.
+    with bar, reports, closing(_run_batches(config, pending, adaptations)) as played:
+        for task, seeds, episodes in played:
             journal.add(task, seeds, episodes)
             bar.update(len(seeds))
 

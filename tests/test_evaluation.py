@@ -165,7 +165,7 @@ def test_workers_share_the_cores_unless_the_user_chose(monkeypatch):
 
     import torch  # a hard dependency: a broken install fails here, it does not skip
 
-    from cortexmt.evaluation import share_cores
+    from cortexmt.workers import share_cores
 
     before = torch.get_num_threads()
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)

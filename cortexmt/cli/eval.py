@@ -54,6 +54,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="math threads per worker (default: the cores shared among the workers); the "
         "same --threads gives a torch agent the same episodes whatever --workers",
     )
+    parser.add_argument(
+        "--step-timeout",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="stop the run, naming agent, task and step, if one call of the agent's act (or "
+        "reset) takes longer (default: no limit)",
+    )
     parser.add_argument("--image-size", type=int, default=DEFAULT_IMAGE_SIZE)
     parser.add_argument("--out", help="results JSON (default: results/<agent>-<split>.json)")
     parser.add_argument("--video", metavar="DIR", help="write each task's first episode as mp4")
@@ -91,6 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             workers=args.workers,
             batch_size=args.batch_size,
             threads=args.threads,
+            step_timeout=args.step_timeout,
             image_size=args.image_size,
             video_dir=args.video,
             fewshot_demos=args.fewshot_demos,
