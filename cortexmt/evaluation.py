@@ -26,7 +26,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import closing, contextmanager, nullcontext
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -369,7 +369,7 @@ def _run_batches(
         for task, seeds in pending
     ]
     if config.workers == 1:
-        with _torch_threads(config.threads):
+        with torch_threads(config.threads):
             for args in arguments:
                 yield args[2], args[3], run_batch(*args)
         return
@@ -382,7 +382,7 @@ def _run_batches(
 
 
 @contextmanager
-def _torch_threads(threads: int | None):
+def torch_threads(threads: int | None):
     """In-process batches at ``threads`` torch threads (unchanged when ``None``)."""
     torch = sys.modules.get("torch") if threads is not None else None
     if torch is None:
@@ -394,6 +394,17 @@ def _torch_threads(threads: int | None):
         yield
     finally:
         torch.set_num_threads(before)
+
+
+def replay_batches(
+    config: EvalConfig, batches, agent: Agent, adaptations: dict[str, str]
+) -> Iterator[tuple[str, tuple[int, ...], list[dict]]]:
+    """Plays some of ``config``'s batches again in this process with ``agent`` (loaded from
+    ``config``), as the run played them: the same lockstep batches, ``config.threads``
+    torch threads, each task's adaptation file. ``cortexmt.verify`` checks results with it."""
+    _AGENTS.clear()
+    _AGENTS[(config.agent, config.checkpoint, config.agent_options)] = agent
+    yield from _run_batches(replace(config, workers=1), batches, adaptations)
 
 
 def evaluate(

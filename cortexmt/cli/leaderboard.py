@@ -1,6 +1,7 @@
-"""``cortexmt-leaderboard validate|render|compare``: check submissions, regenerate the tables,
-compare two runs on the same seeds. Works from any folder: without ``--root`` the leaderboard
-folder is the one next to the installed package (``cortexmt/../leaderboard``)."""
+"""``cortexmt-leaderboard validate|render|compare|verify``: check submissions, regenerate the
+tables, compare two runs on the same seeds, play a run's episodes again to check its numbers.
+Works from any folder: without ``--root`` the leaderboard folder is the one next to the
+installed package (``cortexmt/../leaderboard``)."""
 
 from __future__ import annotations
 
@@ -19,36 +20,64 @@ from cortexmt.leaderboard import (
     read_json,
 )
 from cortexmt.leaderboard_readme import render
+from cortexmt.verify import VerifyError, verify
+
+#: How many results files each command takes.
+RUNS = {"validate": 0, "render": 0, "compare": 2, "verify": 1}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="cortexmt-leaderboard", description=__doc__)
-    parser.add_argument("command", choices=["validate", "render", "compare"])
+    parser.add_argument("command", choices=list(RUNS))
     parser.add_argument(
         "runs",
         nargs="*",
         type=Path,
-        help="with compare: two results files A and B (any cortexmt-eval output)",
+        help="with compare: two results files A and B (any cortexmt-eval output); with verify: one",
     )
     parser.add_argument(
         "--root",
         type=Path,
         default=None,
         help="the leaderboard folder (default: the checkout's, next to the cortexmt package); "
-        "compare reads only its schema.json",
+        "compare and verify read only its schema.json",
     )
     parser.add_argument(
         "--check",
         action="store_true",
         help="with render: fail if README.md is not what render would write",
     )
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=3,
+        metavar="K",
+        help="with verify: episodes per task to play again, chosen at random (default 3); "
+        "each is played in its whole recorded batch, whose other episodes are checked too",
+    )
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help="with verify: the seed that chooses the episodes (default: a random one, printed)",
+    )
+    parser.add_argument(
+        "--checkpoint",
+        type=Path,
+        default=None,
+        help="with verify: the recorded weights at another path (held to the recorded hash)",
+    )
     args = parser.parse_args(argv)
-    if (args.command == "compare") != bool(args.runs):
-        parser.error("compare takes two results files; validate and render take none")
-    if args.command == "compare" and len(args.runs) != 2:
-        parser.error(f"compare takes two results files, got {len(args.runs)}")
+    if len(args.runs) != RUNS[args.command]:
+        parser.error(
+            f"{args.command} takes {RUNS[args.command]} results files, got {len(args.runs)}"
+        )
+    if args.episodes < 1:
+        parser.error(f"--episodes must be >= 1, got {args.episodes}")
     try:
         root = find_root(args.root)
+        if args.command == "verify":
+            return _verify(args.runs[0], read_json(root / "schema.json"), args)
         if args.command == "compare":
             schema = read_json(root / "schema.json")
             a, b = (check_submission(path, schema, in_board=False) for path in args.runs)
@@ -72,6 +101,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SubmissionError as error:
         print(f"invalid submission: {error}", file=sys.stderr)
         return 1
+
+
+def _verify(path: Path, schema: dict, args: argparse.Namespace) -> int:
+    """0 when every replayed episode equals the file's, 1 on a mismatch or a refusal."""
+    try:
+        verification = verify(path, schema, args.episodes, args.seed, args.checkpoint)
+    except VerifyError as error:
+        print(f"cortexmt-leaderboard verify: refused: {error}", file=sys.stderr)
+        return 1
+    print(verification.report())
+    return 0 if verification.ok else 1
 
 
 if __name__ == "__main__":
