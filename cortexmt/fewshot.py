@@ -12,6 +12,7 @@ hands the file to its agent once (:func:`apply`).
 from __future__ import annotations
 
 import hashlib
+import json
 import time
 import weakref
 from pathlib import Path
@@ -46,7 +47,7 @@ def demonstrations(task: str, count: int):
 
 def prepare(agent: Agent, tasks, count: int, method: str, out: Path) -> dict[str, dict[str, Any]]:
     """Adapts to every task (or reuses a saved adaptation); returns the records by task."""
-    from safetensors.numpy import load_file, save_file
+    from safetensors.numpy import load_file
 
     records = {}
     for task in tasks:
@@ -58,26 +59,49 @@ def prepare(agent: Agent, tasks, count: int, method: str, out: Path) -> dict[str
             data, seeds = demonstrations(task, count)
             start = time.perf_counter()
             state = agent.adapt(info, data, method)
-            seconds = time.perf_counter() - start
-            metadata = {
-                "seconds": f"{seconds:.2f}",
-                "demo_seeds": ",".join(map(str, seeds)),
-                "method": method,
-            }
-            arrays = {k: np.ascontiguousarray(v) for k, v in state.items()}
-            write_atomically(path, lambda tmp, a=arrays, m=metadata: save_file(a, tmp, m))
+            write_adaptation(path, state, time.perf_counter() - start, seeds, method)
         records[task] = record(path, load_file(path))
     return records
 
 
-def record(path: Path, state: dict[str, np.ndarray]) -> dict[str, Any]:
+#: The one metadata entry of an adaptation file (JSON): safetensors writes several entries
+#: in an order that changes from process to process, and the file's hash is recorded.
+ADAPTATION_METADATA = "cortexmt.adaptation"
+
+
+def write_adaptation(
+    path: Path, state: dict[str, np.ndarray], seconds: float, seeds: list[int], method: str
+) -> Path:
+    """The adaptation file, byte for byte the same for the same arrays and record."""
+    from safetensors.numpy import save_file
+
+    described = {"seconds": f"{seconds:.2f}", "demo_seeds": seeds, "method": method}
+    metadata = {ADAPTATION_METADATA: json.dumps(described, sort_keys=True)}
+    arrays = {k: np.ascontiguousarray(v) for k, v in state.items()}
+    return write_atomically(path, lambda tmp: save_file(arrays, tmp, metadata))
+
+
+def _adaptation_metadata(path: Path) -> dict[str, Any]:
+    """What the file records (files written before :data:`ADAPTATION_METADATA` had three
+    entries of text)."""
     from safetensors import safe_open
 
     with safe_open(str(path), "np") as handle:
-        metadata = handle.metadata()
+        metadata = handle.metadata() or {}
+    if ADAPTATION_METADATA in metadata:
+        return json.loads(metadata[ADAPTATION_METADATA])
+    return {
+        "seconds": metadata["seconds"],
+        "demo_seeds": [int(s) for s in metadata["demo_seeds"].split(",")],
+        "method": metadata.get("method"),
+    }
+
+
+def record(path: Path, state: dict[str, np.ndarray]) -> dict[str, Any]:
+    metadata = _adaptation_metadata(path)
     entry: dict[str, Any] = {
         "seconds": float(metadata["seconds"]),
-        "demo_seeds": [int(s) for s in metadata["demo_seeds"].split(",")],
+        "demo_seeds": [int(s) for s in metadata["demo_seeds"]],
         "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
     }
     if sum(v.size for v in state.values()) <= INLINE_LIMIT:

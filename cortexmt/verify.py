@@ -479,13 +479,12 @@ def adaptation_files(
     files = {}
     for task, record in adaptation["tasks"].items():
         path = folder / f"{task}.safetensors"
-        metadata = _adaptation_metadata(record, adaptation["method"])
-        if _rebuilt_from_record(record, metadata, path):
+        writers = _writers(record, adaptation["method"])
+        if _rebuilt_from_record(record, writers, path):
             result.notes.append(f"{task}: adaptation from the results file's state")
         else:
             say(f"verify: adapting to {task} again from its {adaptation['demos']} demos")
-            _adapt_again(agent, task, adaptation, metadata, config.threads, path)
-            if record["sha256"] not in file_hashes(path):
+            if not _adapt_again(agent, task, adaptation, writers, config.threads, path):
                 result.adaptation_mismatches[task] = (
                     f"adapted again from demos {record['demo_seeds']}, it gives other arrays "
                     f"than the recorded file {record['sha256']}"
@@ -496,36 +495,54 @@ def adaptation_files(
     return files
 
 
-def _adaptation_metadata(record: dict[str, Any], method: str) -> dict[str, str]:
-    """The metadata :func:`cortexmt.fewshot.prepare` wrote into the adaptation file."""
-    return {
+def _writers(record: dict[str, Any], method: str) -> list:
+    """Ways :func:`cortexmt.fewshot.prepare` has written an adaptation file from its arrays
+    (today's one metadata entry, and the three entries of text of files written before it):
+    each ``write(arrays, path)``; the recorded hash says which one a run used."""
+    from safetensors.numpy import save_file
+
+    from cortexmt import fewshot
+
+    older = {
         "seconds": f"{record['seconds']:.2f}",
         "demo_seeds": ",".join(map(str, record["demo_seeds"])),
         "method": method,
     }
+    return [
+        lambda arrays, path: fewshot.write_adaptation(
+            path, arrays, record["seconds"], record["demo_seeds"], method
+        ),
+        lambda arrays, path: save_file(arrays, str(path), older),
+    ]
 
 
-def _rebuilt_from_record(record: dict[str, Any], metadata: dict[str, str], path: Path) -> bool:
-    """Writes the recorded state as the adaptation file; ``True`` if it is the recorded file.
-    The state is kept flattened and as float64: it is tried as flat float32 arrays (what
-    agents return), then float64, and the recorded hash decides."""
-    from safetensors.numpy import save_file
-
-    if "state" not in record:
-        return False
-    for dtype in (np.float32, np.float64):
-        arrays = {k: np.asarray(v, dtype) for k, v in record["state"].items()}
-        save_file(arrays, str(path), metadata)
+def _written_as_recorded(arrays: dict, writers: list, record: dict, path: Path) -> bool:
+    """Writes ``arrays`` each way in turn until the file is the recorded one."""
+    for write in writers:
+        write(arrays, path)
         if record["sha256"] in file_hashes(path):
             return True
     return False
 
 
-def _adapt_again(
-    agent: Agent, task: str, adaptation: dict, metadata: dict[str, str], threads, path: Path
-) -> None:
-    from safetensors.numpy import save_file
+def _rebuilt_from_record(record: dict[str, Any], writers: list, path: Path) -> bool:
+    """Writes the recorded state as the adaptation file; ``True`` if it is the recorded file.
+    The state is kept flattened and as float64: it is tried as flat float32 arrays (what
+    agents return), then float64, and the recorded hash decides."""
+    if "state" not in record:
+        return False
+    return any(
+        _written_as_recorded(
+            {k: np.asarray(v, dtype) for k, v in record["state"].items()}, writers, record, path
+        )
+        for dtype in (np.float32, np.float64)
+    )
 
+
+def _adapt_again(
+    agent: Agent, task: str, adaptation: dict, writers: list, threads, path: Path
+) -> bool:
+    """Adapts to ``task`` again from the run's demos; ``True`` if that gives its file."""
     from cortexmt import fewshot
     from cortexmt.datasets import DatasetError
 
@@ -536,12 +553,15 @@ def _adapt_again(
             f"{task}: its adaptation is not in the results file (only its hash), and adapting "
             f"again needs its demonstrations under $CORTEXMT_HOME: {error}"
         ) from None
-    recorded = adaptation["tasks"][task]["demo_seeds"]
-    if seeds != recorded:
-        raise VerifyError(f"{task}: the run adapted from demo seeds {recorded}, found {seeds}")
+    record = adaptation["tasks"][task]
+    if seeds != record["demo_seeds"]:
+        raise VerifyError(
+            f"{task}: the run adapted from demo seeds {record['demo_seeds']}, found {seeds}"
+        )
     with torch_threads(threads):
         state = agent.adapt(TaskInfo.of(task), demos, adaptation["method"])
-    save_file({k: np.ascontiguousarray(v) for k, v in state.items()}, str(path), metadata)
+    arrays = {k: np.ascontiguousarray(v) for k, v in state.items()}
+    return _written_as_recorded(arrays, writers, record, path)
 
 
 def file_hashes(path: Path) -> set[str]:

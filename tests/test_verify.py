@@ -296,3 +296,24 @@ def test_a_few_shot_run_without_its_state_is_adapted_again_to_the_same_hash(
     assert code == 1
     assert f"adaptation of {UNSEEN} differs: adapted again from demos [0, 1]" in out
     assert "| - | - | NO |" in out
+
+
+def test_an_adaptation_file_is_the_same_bytes_every_time_it_is_written(tmp_path):
+    """Its hash goes into the results file: safetensors' several metadata entries came out
+    in another order from one write to the next, and so under another hash."""
+    import hashlib
+
+    from cortexmt import fewshot
+
+    state = {"embedding": np.arange(8, dtype=np.float32)}
+    digests = {
+        hashlib.sha256(
+            fewshot.write_adaptation(
+                tmp_path / f"{i}.safetensors", state, 1.5, [0, 1], "te-search"
+            ).read_bytes()
+        ).hexdigest()
+        for i in range(8)
+    }
+    assert len(digests) == 1
+    record = fewshot.record(tmp_path / "0.safetensors", state)
+    assert record["demo_seeds"] == [0, 1] and record["seconds"] == 1.5
