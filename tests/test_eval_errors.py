@@ -8,12 +8,12 @@ import re
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from agent_packages import install_agent_package
 
 from cortexmt.cli.eval import main as eval_main
 from cortexmt.evaluation import EvalConfig, EvaluationError, evaluate
@@ -139,17 +139,13 @@ holds = faulty_agents:Holds
 def agents(tmp_path, monkeypatch):
     """The agents above, registered through entry points as a user's package would be;
     returns a reader of the log they write (one dict per batch reset)."""
-    import importlib
-
-    site = tmp_path / "site"
-    info = site / "faulty_agents-1.0.dist-info"
-    info.mkdir(parents=True)
-    (site / "faulty_agents.py").write_text(FAULTY_AGENTS)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: faulty-agents\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text(textwrap.dedent(ENTRY_POINTS))
-    monkeypatch.syspath_prepend(str(site))
-    sys.modules.pop("faulty_agents", None)
-    importlib.invalidate_caches()
+    site = install_agent_package(
+        tmp_path / "site",
+        "faulty-agents",
+        {"faulty_agents": FAULTY_AGENTS},
+        ENTRY_POINTS,
+        monkeypatch,
+    )
     log = tmp_path / "agent.log"
     monkeypatch.setenv("AGENT_LOG", str(log))
 

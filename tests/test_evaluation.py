@@ -6,12 +6,12 @@ import os
 import sqlite3
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from agent_packages import install_agent_package
 
 from cortexmt.agents import list_agents, load_agent
 from cortexmt.evaluation import EvalConfig, EvaluationError, evaluate
@@ -88,31 +88,22 @@ class BrokenAgent(ZeroAgent):
 @pytest.fixture
 def third_party(tmp_path, monkeypatch):
     """A package that registers agents through entry points, as a user's would."""
-    import importlib
 
     def install(width=30, value="0.0"):
-        package = tmp_path / "site"
-        package.mkdir(exist_ok=True)
-        (package / "my_agents.py").write_text(AGENT_MODULE.format(width=width, value=value))
-        info = package / "my_agents-1.0.dist-info"
-        info.mkdir(exist_ok=True)
-        (info / "METADATA").write_text("Metadata-Version: 2.1\nName: my-agents\nVersion: 1.0\n")
-        (info / "entry_points.txt").write_text(
-            textwrap.dedent(
-                """
-                [cortexmt.agents]
-                zero = my_agents:ZeroAgent
-                broken = my_agents:BrokenAgent
-                logging = journal_agents:LoggingAgent
-                """
-            )
+        modules = {
+            "my_agents": AGENT_MODULE.format(width=width, value=value),
+            "journal_agents": JOURNAL_AGENT_MODULE,
+        }
+        entry_points = """
+            [cortexmt.agents]
+            zero = my_agents:ZeroAgent
+            broken = my_agents:BrokenAgent
+            logging = journal_agents:LoggingAgent
+            """
+        package = install_agent_package(
+            tmp_path / "site", "my-agents", modules, entry_points, monkeypatch
         )
-        (package / "journal_agents.py").write_text(JOURNAL_AGENT_MODULE)
         (package / "default-weights.bin").write_bytes(b"default weights")
-        monkeypatch.syspath_prepend(str(package))
-        sys.modules.pop("my_agents", None)
-        sys.modules.pop("journal_agents", None)
-        importlib.invalidate_caches()
         return package
 
     return install

@@ -5,12 +5,11 @@ from __future__ import annotations
 
 import json
 import shlex
-import sys
-import textwrap
 from pathlib import Path
 
 import numpy as np
 import pytest
+from agent_packages import install_agent_package
 from frozen_agents import fake_episode
 
 import cortexmt.verify as verify_module
@@ -99,17 +98,13 @@ big-adapting = verify_agents:BigAdapting
 @pytest.fixture(autouse=True)
 def agents(tmp_path, monkeypatch):
     """The agents above, registered through entry points as a user's package would be."""
-    import importlib
-
-    site = tmp_path / "site"
-    info = site / "verify_agents-1.0.dist-info"
-    info.mkdir(parents=True)
-    (site / "verify_agents.py").write_text(TEST_AGENTS)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: verify-agents\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text(textwrap.dedent(ENTRY_POINTS))
-    monkeypatch.syspath_prepend(str(site))
-    sys.modules.pop("verify_agents", None)
-    importlib.invalidate_caches()
+    install_agent_package(
+        tmp_path / "site",
+        "verify-agents",
+        {"verify_agents": TEST_AGENTS},
+        ENTRY_POINTS,
+        monkeypatch,
+    )
 
 
 @pytest.fixture
