@@ -30,6 +30,7 @@ import numpy as np
 from cortexmt.agents import _entry_points
 from cortexmt.catalogue import CATALOGUE
 from cortexmt.evaluation import FIRST_SEED
+from cortexmt.fewshot import adaptation_dir
 from cortexmt.metrics import (
     aggregates,
     mean_and_standard_error,
@@ -388,7 +389,19 @@ def submissions(root: Path) -> list[Path]:
     found: list[Path] = []
     for entry in sorted(folder.iterdir()):
         found += sorted(entry.iterdir()) if _is_folder(entry) else [entry]
-    return found
+    return [path for path in found if not _is_own_adaptation_folder(path)]
+
+
+def _is_own_adaptation_folder(path: Path) -> bool:
+    """The harness's few-shot adaptations (``<run>.json.adapted/``, git-ignored) beside the
+    results file they belong to: part of that run, not a submission of their own. Without
+    the results file next to it, such a folder is refused like any other."""
+    if not _is_folder(path) or path.parent.parent.name != "submissions":
+        return False
+    results = path.with_name(path.name.removesuffix(".adapted"))
+    return path.name.endswith(".adapted") and adaptation_dir(results) == path and (
+        results.is_file() and not results.is_symlink()
+    )
 
 
 def _check_board_entry(root: Path, path: Path, schema: dict[str, Any]) -> Submission:

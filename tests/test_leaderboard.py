@@ -717,6 +717,20 @@ def test_every_file_under_submissions_is_validated_or_refused(board, place, mess
     assert main(["validate", "--root", str(board)]) == 1
 
 
+def test_a_few_shot_runs_own_adaptation_folder_is_part_of_it(board):
+    """``cortexmt-eval --out`` into submissions/ leaves ``<run>.json.adapted/`` beside the
+    results file: accepted there, refused where its results file is missing."""
+    write(board, few_shot_results(5), agent="adapters", run="fs")
+    adapted = board / "submissions" / "adapters" / "fs.json.adapted"
+    adapted.mkdir()
+    (adapted / "metaworld-door-open.safetensors").write_bytes(b"weights")
+    assert [s.run for s in check_all_submissions(board)] == ["fs"]
+    orphan = board / "submissions" / "adapters" / "gone.json.adapted"
+    orphan.mkdir()
+    with pytest.raises(SubmissionError, match=re.escape(f"{orphan}: ") + ".*a folder"):
+        check_all_submissions(board)
+
+
 def test_text_that_reaches_the_readme_is_escaped(board):
     hostile = "x | y\n# Injected heading\n<script>alert(1)</script> [click](http://evil.example)"
     data = results()
