@@ -508,6 +508,14 @@ def _play(
             bar.update(len(seeds))
 
 
+def _python_call(agent: Agent | str, arguments: dict[str, Any]) -> str:
+    """How a run started from Python is recorded in its results file's ``command``: the call
+    itself (an Agent object by its class, since its code is the user's)."""
+    who = repr(agent) if isinstance(agent, str) else f"<{type(agent).__qualname__} object>"
+    given = ", ".join(f"{key}={value!r}" for key, value in arguments.items() if value is not None)
+    return f"cortexmt.evaluate({who}, {given})"
+
+
 def evaluate_agent(
     agent: Agent | str,
     tasks: str | Sequence[str] = "known",
@@ -537,6 +545,9 @@ def evaluate_agent(
             f"agent must be an Agent object or a registered name, got {type(agent).__name__}"
         )
     name = agent if isinstance(agent, str) else type(agent).__name__
+    call = dict(tasks=names, split=split, episodes=episodes, checkpoint=checkpoint)
+    call.update(workers=workers, **options)
+    options.setdefault("command", _python_call(agent, call))
     config = EvalConfig(
         agent=name,
         tasks=resolved,

@@ -9,6 +9,7 @@ import sys
 import time
 from pathlib import Path
 
+import jsonschema
 import numpy as np
 import pytest
 from agent_packages import install_agent_package
@@ -197,6 +198,13 @@ def test_an_agent_object_is_scored_from_python_without_a_file(tmp_path, monkeypa
     assert [e["seed"] for e in results["tasks"][TASK]["episodes"]] == [400, 401]
     by_name = evaluate_agent("random", tasks=[TASK], split="val", episodes=1, out="r.json")
     assert json.loads((tmp_path / "r.json").read_text()) == by_name
+    # The call is the run's recorded command, so the file meets the results schema.
+    assert by_name["command"] == (
+        f"cortexmt.evaluate('random', tasks=['{TASK}'], split='val', episodes=1, workers=1)"
+    )
+    assert results["command"].startswith("cortexmt.evaluate(<")
+    schema = json.loads((Path(__file__).parents[1] / "leaderboard" / "schema.json").read_text())
+    jsonschema.validate(by_name, schema)
     with pytest.raises(ValueError, match="workers must be 1"):
         evaluate_agent(agent, tasks=[TASK], episodes=1, workers=2)
     with pytest.raises(TypeError, match="an Agent object or a registered name"):
