@@ -1,3 +1,5 @@
+import importlib
+
 import numpy as np
 import pytest
 from PIL import Image
@@ -40,3 +42,23 @@ def test_labels_wrap_at_hyphens():
     draw = ImageDraw.Draw(Image.new("RGB", (10, 10)))
     lines = wrap_label(draw, "metaworld-button-press-topdown-wall", 100)
     assert len(lines) == 2 and "-".join(lines) == "metaworld-button-press-topdown-wall"
+
+
+@pytest.mark.parametrize(
+    "command, agent",
+    [
+        ("cortexmt.cli.collect", []),
+        ("cortexmt.cli.eval", ["--agent", "random"]),
+        ("cortexmt.cli.train", ["--agent", "adapters"]),
+    ],
+)
+def test_a_task_typo_is_a_usage_error_in_the_catalogues_words(command, agent, capsys):
+    """Every command resolves ``--tasks`` through one helper: exit code 2 and the catalogue's
+    message as it reads, not the quoted repr of a KeyError."""
+    command_main = importlib.import_module(command).main
+    with pytest.raises(SystemExit) as stopped:
+        command_main([*agent, "--tasks", "metaworld-asembly"])
+    assert stopped.value.code == 2
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "metaworld-asembly" in last and ": error: " in last
+    assert not last.split(": error: ", 1)[1].startswith(("'", '"')), last

@@ -7,8 +7,8 @@ import sys
 import time
 from collections.abc import Sequence
 
-from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE
-from cortexmt.cli import add_tasks_argument
+from cortexmt.catalogue import DEFAULT_IMAGE_SIZE
+from cortexmt.cli import add_tasks_argument, resolve_tasks
 from cortexmt.collection import CollectionReport, collect
 from cortexmt.datasets import DEFAULT_DEMOS, DatasetError, dataset_id, datasets_root
 from cortexmt.envs.experts import make_expert
@@ -26,10 +26,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--image-size", type=int, default=DEFAULT_IMAGE_SIZE)
     parser.add_argument("--workers", type=int, default=1, help="parallel rollout processes")
     args = parser.parse_args(argv)
-    try:
-        specs = CATALOGUE.resolve(args.tasks)
-    except KeyError as error:
-        parser.error(str(error))
+    specs = resolve_tasks(parser, args.tasks)
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     command = recorded_command("cortexmt-collect", argv)

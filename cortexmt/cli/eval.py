@@ -7,8 +7,8 @@ import sys
 from collections.abc import Sequence
 
 from cortexmt.agents import list_agents
-from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE
-from cortexmt.cli import add_tasks_argument
+from cortexmt.catalogue import DEFAULT_IMAGE_SIZE
+from cortexmt.cli import add_tasks_argument, resolve_tasks
 from cortexmt.evaluation import EvalConfig, EvaluationError, evaluate
 from cortexmt.journal import JournalError
 from cortexmt.runfolder import recorded_command
@@ -87,8 +87,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not sep or not key:
             parser.error(f"--agent-option expects KEY=VALUE, got {item!r}")
         options.append((key, value))
+    tasks = tuple(spec.name for spec in resolve_tasks(parser, args.tasks))
     try:
-        tasks = tuple(spec.name for spec in CATALOGUE.resolve(args.tasks))
         config = EvalConfig(
             agent=args.agent,
             tasks=tasks,

@@ -16,8 +16,7 @@ from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
 
-from cortexmt.catalogue import CATALOGUE
-from cortexmt.cli import add_tasks_argument
+from cortexmt.cli import add_tasks_argument, resolve_tasks
 from cortexmt.provenance import cortexmt_home
 from cortexmt.runfolder import recorded_command
 
@@ -111,10 +110,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         given = [flag for flag, name in ADAPTERS_ONLY.items() if getattr(args, name) is not None]
         if given:
             parser.error(f"{', '.join(given)}: options of --agent adapters, not {args.agent}")
-    try:
-        specs = CATALOGUE.resolve(args.tasks)
-    except KeyError as error:
-        parser.error(error.args[0])
+    specs = resolve_tasks(parser, args.tasks)
     if any(spec.setting != "known" for spec in specs):
         parser.error("the agents train on known tasks only")
     options = ADAPTERS_ONLY | SHARED if adapters else SHARED
