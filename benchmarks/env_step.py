@@ -31,7 +31,7 @@ import gymnasium as gym
 import numpy as np
 
 import cortexmt
-from cortexmt.catalogue import RenderSettings, TaskSpec
+from cortexmt.catalogue import ObservationConfig, RenderSettings, TaskSpec
 from cortexmt.registration import load_backend
 from cortexmt.rendering import FrameRenderer
 
@@ -64,7 +64,7 @@ def stock_settings(spec: TaskSpec, size: int) -> Callable[[np.ndarray], object]:
     backend = load_backend(spec)(spec, pixels=False)
     backend.reset(seed=0)
     model, data = backend._mujoco()
-    renderer = FrameRenderer(model, spec.camera, RenderSettings.stock(), size)
+    renderer = FrameRenderer(model, spec.camera, RenderSettings.stock(), ObservationConfig(size))
 
     def step(action: np.ndarray) -> object:
         backend._simulate(np.clip(action[: spec.action_dim], -1, 1))

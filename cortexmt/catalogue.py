@@ -45,6 +45,67 @@ class RenderSettings:
         return cls(shadows=True, reflections=True, msaa_samples=None)
 
 
+#: The smallest frame side accepted: below it the frames show the scene no longer.
+MIN_IMAGE_SIZE = 8
+
+
+def _is_int(value: object) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+@dataclass(frozen=True)
+class ObservationConfig:
+    """The scale of the frames agents see: rendered at ``render_size`` pixels a side, then
+    centre-cropped to ``image_size`` (VC-1's transform at the paper scale: 256 -> 224).
+
+    One value for every stage that touches frames (env, collection, datasets, training,
+    evaluation, results files), so a run at one scale is never mistaken for another.
+    ``render_size=None`` means no crop (it becomes ``image_size``).
+    """
+
+    image_size: int = DEFAULT_IMAGE_SIZE
+    render_size: int | None = None
+
+    def __post_init__(self) -> None:
+        if not _is_int(self.image_size) or self.image_size < MIN_IMAGE_SIZE:
+            raise ValueError(
+                f"image_size must be an int >= {MIN_IMAGE_SIZE}, got {self.image_size!r}"
+            )
+        if self.render_size is None:
+            object.__setattr__(self, "render_size", self.image_size)
+        elif not _is_int(self.render_size):
+            raise ValueError(
+                f"render_size must be an int or None (no crop), got {self.render_size!r}"
+            )
+        elif self.render_size < self.image_size:
+            raise ValueError(
+                f"render_size ({self.render_size}) must be >= image_size ({self.image_size}): "
+                "frames are centre-cropped, never upscaled"
+            )
+
+    @property
+    def crops(self) -> bool:
+        return self.render_size != self.image_size
+
+    @property
+    def label(self) -> str:
+        """``96px``, or ``224px from 256`` where frames are cropped: tables and dataset ids."""
+        size = f"{self.image_size}px"
+        return f"{size} from {self.render_size}" if self.crops else size
+
+    def __str__(self) -> str:
+        return self.label
+
+    def command_line(self) -> list[str]:
+        """The options that give this scale to ``cortexmt-collect``, ``-train`` and ``-eval``."""
+        options = ["--image-size", str(self.image_size)]
+        return options + (["--render-size", str(self.render_size)] if self.crops else [])
+
+
+#: The cpu scale: 96 px, rendered at 96 (no crop).
+DEFAULT_OBSERVATION = ObservationConfig()
+
+
 @dataclass(frozen=True)
 class Camera:
     """A named or numbered model camera, or a free camera at ``position`` aimed at ``target_body``.

@@ -27,7 +27,13 @@ from typing import Any
 import numpy as np
 
 from cortexmt.atomic import write_atomically
-from cortexmt.catalogue import ACTION_SIZE, DEFAULT_IMAGE_SIZE, TaskSpec, get_task
+from cortexmt.catalogue import (
+    ACTION_SIZE,
+    DEFAULT_OBSERVATION,
+    ObservationConfig,
+    TaskSpec,
+    get_task,
+)
 from cortexmt.datasets import (
     DEMO_FIRST_SEED,
     DEMO_SEED_LIMIT,
@@ -53,18 +59,19 @@ log = logging.getLogger(__name__)
 def record_episode(
     spec: TaskSpec,
     seed: int,
-    image_size: int,
+    observation: ObservationConfig,
     make_expert: ExpertFactory,
     action_noise: float = 0.0,
 ) -> dict[str, np.ndarray]:
-    """One episode of ``make_expert(task)`` from reset seed ``seed``, through the env agents see.
+    """One episode of ``make_expert(task)`` from reset seed ``seed``, through the env agents see
+    at the ``observation`` scale.
 
     ``action_noise`` adds Gaussian noise (drawn from ``seed``) to every expert action before
     clipping: off-distribution states for encoder pretraining, never for demonstrations.
     """
     import gymnasium as gym
 
-    env = gym.make(spec.env_id, image_size=image_size)
+    env = gym.make(spec.env_id, observation=observation)
     expert = make_expert(spec.name)
     noise = np.random.default_rng(seed)
     try:
@@ -101,11 +108,11 @@ def record_episode(
 
 
 def _stage_episode(
-    task: str, seed: int, image_size: int, staging: str, make_expert: ExpertFactory
+    task: str, seed: int, observation: ObservationConfig, staging: str, make_expert: ExpertFactory
 ) -> str:
     path = _staged_path(Path(staging), seed)
     if not path.exists():
-        episode = record_episode(get_task(task), seed, image_size, make_expert)
+        episode = record_episode(get_task(task), seed, observation, make_expert)
         write_atomically(path, lambda temporary: _save_npz(temporary, episode))
     return str(path)
 
@@ -166,14 +173,14 @@ def collect(
     task: str,
     demos: int,
     make_expert: ExpertFactory,
-    image_size: int = DEFAULT_IMAGE_SIZE,
+    observation: ObservationConfig = DEFAULT_OBSERVATION,
     workers: int = 1,
     home: Path | None = None,
     command: str = "",
     progress: bool = True,
 ) -> CollectionReport:
     """Builds (or finishes, or grows) the dataset of ``task`` with the expert that
-    ``make_expert`` gives for it; returns what is on disk.
+    ``make_expert`` gives for it, at the ``observation`` scale; returns what is on disk.
 
     A demonstration is an episode the expert solves (score 100 under the task's rule;
     every DMC episode counts): seeds are tried in order from ``DEMO_FIRST_SEED`` and the
@@ -188,8 +195,8 @@ def collect(
     """
     spec = get_task(task)
     check_demo_count(demos)
-    target = dataset_dir(spec.name, image_size, home)
-    previous, damage = _read_existing(spec, target, image_size, home)
+    target = dataset_dir(spec.name, observation, home)
+    previous, damage = _read_existing(spec, target, observation, home)
     if previous:
         if len(previous) == demos:
             added = add_missing_checksums(target / "data")
@@ -200,7 +207,7 @@ def collect(
                 "few-shot harness reads a dataset's first N (--fewshot-demos N), or delete it "
                 "to rebuild with fewer"
             )
-    staging = (home or cortexmt_home()) / "staging" / dataset_id(spec.name, image_size)
+    staging = (home or cortexmt_home()) / "staging" / dataset_id(spec.name, observation)
     staging.mkdir(parents=True, exist_ok=True)
     kept: list[dict[str, np.ndarray]] = []
     next_seed, newly_recorded = DEMO_FIRST_SEED, 0
@@ -213,7 +220,7 @@ def collect(
             )
         staged = {s: _staged_episode(_staged_path(staging, s)) for s in seeds}
         missing = [s for s, episode in staged.items() if episode is None]
-        _record(spec.name, missing, image_size, staging, workers, progress, make_expert)
+        _record(spec.name, missing, observation, staging, workers, progress, make_expert)
         newly_recorded += len(missing)
         episodes = [
             staged[s] if staged[s] is not None else _just_recorded(_staged_path(staging, s))
@@ -226,19 +233,19 @@ def collect(
             f"{target}: the episodes recorded now differ from the {len(previous)} it holds (has "
             f"the expert or the simulator changed?); delete it to rebuild with {demos}"
         )
-    _write_minari(spec, kept, image_size, target, command)
+    _write_minari(spec, kept, observation, target, command)
     shutil.rmtree(staging)
-    episodes = load_episodes(spec.name, image_size, home)
+    episodes = load_episodes(spec.name, observation, home)
     return _report(spec, target, episodes, newly_recorded, replaced_damaged=damage)
 
 
-def _read_existing(spec, target, image_size, home) -> tuple[list[dict[str, np.ndarray]], str]:
+def _read_existing(spec, target, observation, home) -> tuple[list[dict[str, np.ndarray]], str]:
     """The episodes of the dataset already at ``target`` and, if it cannot be read back
     whole, why (then no episodes: a damaged dataset is recorded again, never trusted)."""
     if not target.exists():
         return [], ""
     try:
-        return load_episodes(spec.name, image_size, home), ""
+        return load_episodes(spec.name, observation, home), ""
     except DatasetError as error:
         return [], str(error)
 
@@ -276,19 +283,19 @@ def _is_demonstration(spec: TaskSpec, episode: dict[str, np.ndarray]) -> bool:
     return score == 100.0
 
 
-def _record(task, seeds, image_size, staging, workers, progress, make_expert) -> None:
+def _record(task, seeds, observation, staging, workers, progress, make_expert) -> None:
     from tqdm import tqdm
 
     bar = tqdm(total=len(seeds), desc=task, unit="ep", disable=not progress or not seeds)
     if workers <= 1:
         for seed in seeds:
-            _stage_episode(task, seed, image_size, str(staging), make_expert)
+            _stage_episode(task, seed, observation, str(staging), make_expert)
             bar.update()
     else:
         # Each worker starts fresh: forked GL contexts are not safe to reuse.
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
             futures = [
-                pool.submit(_stage_episode, task, s, image_size, str(staging), make_expert)
+                pool.submit(_stage_episode, task, s, observation, str(staging), make_expert)
                 for s in seeds
             ]
             for future in futures:
@@ -298,13 +305,18 @@ def _record(task, seeds, image_size, staging, workers, progress, make_expert) ->
 
 
 def _write_minari(
-    spec: TaskSpec, episodes: Sequence[dict], image_size: int, target: Path, command: str
+    spec: TaskSpec,
+    episodes: Sequence[dict],
+    observation: ObservationConfig,
+    target: Path,
+    command: str,
 ) -> None:
     import gymnasium as gym
     import minari
     from minari.data_collector import EpisodeBuffer
 
-    frame_space = gym.spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
+    size = observation.image_size
+    frame_space = gym.spaces.Box(0, 255, (size, size, 3), np.uint8)
     observation_space = gym.spaces.Dict(
         {"frame": frame_space, "proprio": gym.spaces.Box(-np.inf, np.inf, (30,), np.float32)}
     )
@@ -328,7 +340,8 @@ def _write_minari(
         "env_id": spec.env_id,
         "expert": "expert (privileged)",
         "seeds": [int(e["seed"]) for e in episodes],
-        "image_size": image_size,
+        "image_size": observation.image_size,
+        "render_size": observation.render_size,
         "render": vars(spec.render),
         "action_mask": [bool(x) for x in spec.action_mask],
         "action_dim": spec.action_dim,
@@ -343,13 +356,12 @@ def _write_minari(
     scratch = Path(tempfile.mkdtemp(prefix=".building-", dir=target.parent))
     try:
         with minari_datasets_path(scratch):
-            env_spec = dataclasses.replace(
-                gym.spec(spec.env_id), kwargs={"task": spec.name, "image_size": image_size}
-            )
+            kwargs = {"task": spec.name, **dataclasses.asdict(observation)}
+            env_spec = dataclasses.replace(gym.spec(spec.env_id), kwargs=kwargs)
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message="`author_email` is set to None")
                 minari.create_dataset_from_buffers(
-                    dataset_id=dataset_id(spec.name, image_size),
+                    dataset_id=dataset_id(spec.name, observation),
                     buffer=buffers,
                     env=env_spec,  # `dataset.recover_environment()` makes the CortexMT env
                     eval_env=env_spec,
@@ -362,7 +374,7 @@ def _write_minari(
                     data_format="hdf5",
                     jpeg_encoding=False,  # lossless: agents train on the frames they are scored on
                 )
-        built = scratch / dataset_id(spec.name, image_size)
+        built = scratch / dataset_id(spec.name, observation)
         rewrite_with_checksums(built / "data", cortexmt_metadata=record)
         if target.exists():  # growing: the old dataset is set aside (and removed with scratch)
             os.replace(target, scratch / "replaced")

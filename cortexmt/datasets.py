@@ -1,6 +1,8 @@
 """Demonstration datasets: where they live, how they are read, and the samples training sees.
 
-One Minari dataset (HDF5 backend, frames stored losslessly) per task and image size, under
+One Minari dataset (HDF5 backend, frames stored losslessly) per task and observation scale
+(:class:`~cortexmt.catalogue.ObservationConfig`: image size, and render size where frames are
+cropped), under
 ``$CORTEXMT_HOME/datasets``; :mod:`cortexmt.collection` builds them. Each episode keeps one
 uint8 frame per step (the newest of the stack agents see), the padded proprio, the padded
 action, rewards, ``success`` and the reset seed; 3-frame windows are assembled when the data
@@ -17,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cortexmt.catalogue import DEFAULT_IMAGE_SIZE, FRAME_STACK, get_task
+from cortexmt.catalogue import DEFAULT_OBSERVATION, FRAME_STACK, ObservationConfig, get_task
 from cortexmt.provenance import cortexmt_home
 
 #: Reset seeds of demonstrations start here; validation (400+i) and test (500+i) lie above.
@@ -30,8 +32,10 @@ class DatasetError(RuntimeError):
     """A dataset file is missing, truncated or not what CortexMT wrote."""
 
 
-def dataset_id(task: str, image_size: int = DEFAULT_IMAGE_SIZE) -> str:
-    return f"cortexmt/{get_task(task).name}/expert-{image_size}px-v0"
+def dataset_id(task: str, observation: ObservationConfig = DEFAULT_OBSERVATION) -> str:
+    """``cortexmt/<task>/expert-96px-v0``; a cropped scale names its render size too
+    (``expert-224px-from-256-v0``), so datasets at two scales never share a folder."""
+    return f"cortexmt/{get_task(task).name}/expert-{observation.label.replace(' ', '-')}-v0"
 
 
 def datasets_root(home: Path | None = None) -> Path:
@@ -40,8 +44,10 @@ def datasets_root(home: Path | None = None) -> Path:
     return (home or cortexmt_home()) / "datasets"
 
 
-def dataset_dir(task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None) -> Path:
-    return datasets_root(home) / dataset_id(task, image_size)
+def dataset_dir(
+    task: str, observation: ObservationConfig = DEFAULT_OBSERVATION, home: Path | None = None
+) -> Path:
+    return datasets_root(home) / dataset_id(task, observation)
 
 
 def check_demo_count(count: int) -> None:
@@ -53,7 +59,7 @@ def check_demo_count(count: int) -> None:
 
 
 def load_episodes(
-    task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None
+    task: str, observation: ObservationConfig = DEFAULT_OBSERVATION, home: Path | None = None
 ) -> list[dict[str, np.ndarray]]:
     """Every episode of a task's dataset, as arrays; clear errors for broken files.
 
@@ -62,7 +68,7 @@ def load_episodes(
     here (files written before the checksums load unverified, as they always did)."""
     import h5py
 
-    data_file = _existing_data_file(task, image_size, home)
+    data_file = _existing_data_file(task, observation, home)
     try:
         with h5py.File(data_file, "r") as handle:
             names = sorted(handle, key=lambda n: int(n.split("_")[1]))
@@ -76,15 +82,14 @@ def load_episodes(
     return episodes
 
 
-def _existing_data_file(
-    task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None
-) -> Path:
+def _existing_data_file(task: str, observation: ObservationConfig, home: Path | None) -> Path:
     """The task's HDF5 file; a missing one is an error that says how to build it."""
-    data_file = dataset_dir(task, image_size, home) / "data" / "main_data.hdf5"
+    data_file = dataset_dir(task, observation, home) / "data" / "main_data.hdf5"
     if not data_file.exists():
+        options = " ".join(observation.command_line())
         raise DatasetError(
-            f"no dataset for {task} at {image_size}px ({data_file} is missing); build it with "
-            f"`cortexmt-collect --tasks {get_task(task).name} --image-size {image_size}`"
+            f"no dataset for {task} at {observation} ({data_file} is missing); build it with "
+            f"`cortexmt-collect --tasks {get_task(task).name} {options}`"
         )
     return data_file
 
@@ -153,16 +158,18 @@ def stack_frames(frames: np.ndarray) -> np.ndarray:
     return frames[frame_windows(len(frames))]
 
 
-def minari_dataset(task: str, image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None):
+def minari_dataset(
+    task: str, observation: ObservationConfig = DEFAULT_OBSERVATION, home: Path | None = None
+):
     """The task's dataset as a ``minari.MinariDataset``, found where CortexMT keeps it
     (Minari itself looks in ``$MINARI_DATASETS_PATH``, default ``~/.minari/datasets``: set it
     to ``$CORTEXMT_HOME/datasets`` to use ``minari.load_dataset`` directly). Its episodes are
     read lazily; a damaged one raises :class:`DatasetError` when it is read."""
     import minari
 
-    data_file = _existing_data_file(task, image_size, home)
+    data_file = _existing_data_file(task, observation, home)
     with minari_datasets_path(datasets_root(home)):
-        dataset = minari.load_dataset(dataset_id(task, image_size))
+        dataset = minari.load_dataset(dataset_id(task, observation))
     _name_damaged_episodes(dataset.storage, data_file)
     return dataset
 
@@ -213,20 +220,30 @@ class DemoWindows:
     repeated at an episode's start), proprio and the masked action at step ``t``.
 
     Frames are held once, in one array; a sample is a triple of indices into it, so no
-    frame is copied three times.
+    frame is copied three times. :attr:`observation` is the scale of the datasets read, which
+    training records in its checkpoints and validates at.
     """
 
     def __init__(
-        self, tasks: Sequence[str], image_size: int = DEFAULT_IMAGE_SIZE, home: Path | None = None
+        self,
+        tasks: Sequence[str],
+        observation: ObservationConfig = DEFAULT_OBSERVATION,
+        home: Path | None = None,
     ) -> None:
-        loaded = {task: load_episodes(get_task(task).name, image_size, home) for task in tasks}
+        loaded = {task: load_episodes(get_task(task).name, observation, home) for task in tasks}
+        self.observation = observation
         self._build(loaded, release_frames=True)
 
     @classmethod
-    def from_episodes(cls, episodes: Mapping[str, list[dict[str, np.ndarray]]]) -> DemoWindows:
-        """Samples from episodes already in memory, by task (tests, benchmarks); the
-        caller's arrays are copied, never changed."""
+    def from_episodes(
+        cls,
+        episodes: Mapping[str, list[dict[str, np.ndarray]]],
+        observation: ObservationConfig = DEFAULT_OBSERVATION,
+    ) -> DemoWindows:
+        """Samples from episodes already in memory, by task (tests, benchmarks), recorded at
+        ``observation``; the caller's arrays are copied, never changed."""
         windows = cls.__new__(cls)
+        windows.observation = observation
         windows._build(episodes, release_frames=False)
         return windows
 

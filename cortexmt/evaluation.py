@@ -36,7 +36,7 @@ import numpy as np
 from cortexmt import fewshot
 from cortexmt.agents import Agent, AgentError, TaskInfo, describe_error, load_agent
 from cortexmt.atomic import write_atomically
-from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, DEFAULT_IMAGE_SIZE
+from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, DEFAULT_OBSERVATION, ObservationConfig
 from cortexmt.journal import Journal
 from cortexmt.metrics import aggregates, episode_score
 from cortexmt.provenance import git_commit
@@ -47,7 +47,8 @@ from cortexmt.workers import (
     usable_cores,
 )
 
-SCHEMA_VERSION = 1
+#: The results schema (``leaderboard/schema.json``); version 2 added ``render_size``.
+SCHEMA_VERSION = 2
 FIRST_SEED = {"val": 400, "test": 500}
 
 log = logging.getLogger(__name__)
@@ -68,7 +69,8 @@ class EvalConfig:
     agent_options: tuple[tuple[str, str], ...] = ()
     workers: int = 1
     batch_size: int = 10
-    image_size: int = DEFAULT_IMAGE_SIZE
+    #: The scale of the frames the agent sees (image size, render size before the crop).
+    observation: ObservationConfig = DEFAULT_OBSERVATION
     video_dir: str | None = None
     #: Few-shot setting: demonstrations per unseen task the agent adapts from (0: off).
     fewshot_demos: int = 0
@@ -98,6 +100,8 @@ class EvalConfig:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
         if self.step_timeout is not None and not self.step_timeout > 0:  # NaN included
             raise ValueError(f"step_timeout must be > 0 seconds, got {self.step_timeout}")
+        if not isinstance(self.observation, ObservationConfig):
+            raise ValueError(f"observation must be an ObservationConfig, got {self.observation!r}")
         for task in self.tasks:
             CATALOGUE.get(task)
 
@@ -117,12 +121,15 @@ class EvalConfig:
         must all come from them. The weights go by hash, not path (a file replaced at the same
         path is other weights): ``checkpoint`` is their :func:`checkpoint_record`, by default
         that of ``self.checkpoint`` (an agent's default weights are known once it is loaded)."""
-        keys = ("agent", "tasks", "split", "episodes", "batch_size", "image_size")
+        keys = ("agent", "tasks", "split", "episodes", "batch_size")
         shared = {
             k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items() if k in keys
         }
+        shared["image_size"] = self.observation.image_size
         shared["checkpoint"] = checkpoint or checkpoint_record(self.checkpoint)
         # Absent when unused, so journals of runs without them still resume.
+        if self.observation.crops:
+            shared["render_size"] = self.observation.render_size
         if self.agent_options:
             shared["agent_options"] = dict(self.agent_options)
         if self.fewshot_demos:
@@ -266,13 +273,14 @@ def run_batch(
     checkpoint: str | None,
     task: str,
     seeds: Sequence[int],
-    image_size: int,
+    observation: ObservationConfig,
     video_path: str | None = None,
     agent_options: tuple[tuple[str, str], ...] = (),
     adaptation: str | None = None,
     step_timeout: float | None = None,
 ) -> list[dict[str, Any]]:
-    """Plays one lockstep batch of episodes; returns one record per episode.
+    """Plays one lockstep batch of episodes at the ``observation`` scale; returns one record
+    per episode.
 
     With ``video_path``, the batch's first episode is also written there as an mp4.
     ``step_timeout``: the seconds each of the agent's calls may take.
@@ -287,7 +295,7 @@ def run_batch(
     envs = [
         gym.make(
             spec.env_id,
-            image_size=image_size,
+            observation=observation,
             pixels=agent.needs_pixels,
             render_mode="rgb_array" if record_video and i == 0 else None,
         )
@@ -360,7 +368,7 @@ def _run_batches(
             config.checkpoint,
             task,
             seeds,
-            config.image_size,
+            config.observation,
             video(task, seeds),
             config.agent_options,
             adaptations.get(task),
@@ -477,7 +485,9 @@ def _adapt(config: EvalConfig, agent: Agent, out: Path) -> tuple[dict | None, di
     file; ``(None, {})`` outside it."""
     if not config.fewshot_demos:
         return None, {}
-    records = fewshot.prepare(agent, config.tasks, config.fewshot_demos, config.adapt, out)
+    records = fewshot.prepare(
+        agent, config.tasks, config.fewshot_demos, config.adapt, out, config.observation
+    )
     adaptation = {"method": config.adapt, "demos": config.fewshot_demos, "tasks": records}
     files = {task: str(fewshot.adaptation_dir(out) / f"{task}.safetensors") for task in records}
     return adaptation, files
@@ -531,8 +541,9 @@ def evaluate_agent(
     """Scores ``agent`` (an :class:`Agent` object, or a registered name) from Python; returns
     the results (the schema ``cortexmt-eval`` writes) and writes them to ``out`` only if
     given. ``tasks``: as ``--tasks`` takes them (``known``, ``unknown``, a benchmark, names);
-    ``options``: the rest of :class:`EvalConfig` (``batch_size``, ``image_size``,
-    ``threads``, ``fewshot_demos``, ``adapt``, ``agent_options``, ...).
+    ``options``: the rest of :class:`EvalConfig` (``batch_size``, ``observation`` (an
+    :class:`~cortexmt.catalogue.ObservationConfig`), ``threads``, ``fewshot_demos``,
+    ``adapt``, ``agent_options``, ...).
 
         results = cortexmt.evaluate(MyAgent(), tasks=["dmc-reacher-easy"], episodes=2)
         results["aggregates"]["tasks_avg"]
@@ -584,7 +595,8 @@ def _results(
         "split": config.split,
         "first_seed": FIRST_SEED[config.split],
         "episodes_per_task": config.episodes,
-        "image_size": config.image_size,
+        "image_size": config.observation.image_size,
+        "render_size": config.observation.render_size,
         "tasks": tasks,
         "aggregates": aggregates({name: entry["mean"] for name, entry in tasks.items()}),
         "hardware": {

@@ -22,6 +22,7 @@ import numpy as np
 
 from cortexmt.agents import Agent, TaskInfo
 from cortexmt.atomic import write_atomically
+from cortexmt.catalogue import DEFAULT_OBSERVATION, ObservationConfig
 
 #: Adaptations up to this many numbers are written into the results file itself.
 INLINE_LIMIT = 4096
@@ -31,22 +32,33 @@ def adaptation_dir(out: Path) -> Path:
     return out.with_name(out.name + ".adapted")
 
 
-def demonstrations(task: str, count: int):
-    """The first ``count`` demos of ``task`` as training windows."""
+def demonstrations(task: str, count: int, observation: ObservationConfig = DEFAULT_OBSERVATION):
+    """The first ``count`` demos of ``task`` at the ``observation`` scale (the one its
+    episodes are played at) as training windows."""
     from cortexmt.datasets import DatasetError, DemoWindows, load_episodes
 
-    episodes = load_episodes(task)
+    episodes = load_episodes(task, observation)
     if len(episodes) < count:
+        options = " ".join(observation.command_line())
         raise DatasetError(
             f"{task}: {len(episodes)} demonstrations, {count} asked for; build more with "
-            f"`cortexmt-collect --tasks {task} --demos {count}`"
+            f"`cortexmt-collect --tasks {task} --demos {count} {options}`"
         )
     chosen = episodes[:count]
-    return DemoWindows.from_episodes({task: chosen}), [int(e["seed"]) for e in chosen]
+    windows = DemoWindows.from_episodes({task: chosen}, observation)
+    return windows, [int(e["seed"]) for e in chosen]
 
 
-def prepare(agent: Agent, tasks, count: int, method: str, out: Path) -> dict[str, dict[str, Any]]:
-    """Adapts to every task (or reuses a saved adaptation); returns the records by task."""
+def prepare(
+    agent: Agent,
+    tasks,
+    count: int,
+    method: str,
+    out: Path,
+    observation: ObservationConfig = DEFAULT_OBSERVATION,
+) -> dict[str, dict[str, Any]]:
+    """Adapts to every task from its demos at ``observation`` (or reuses a saved
+    adaptation); returns the records by task."""
     from safetensors.numpy import load_file
 
     records = {}
@@ -56,7 +68,7 @@ def prepare(agent: Agent, tasks, count: int, method: str, out: Path) -> dict[str
             raise ValueError(f"{task} is a known task: the few-shot setting is for unseen tasks")
         path = adaptation_dir(out) / f"{task}.safetensors"
         if not path.exists():
-            data, seeds = demonstrations(task, count)
+            data, seeds = demonstrations(task, count, observation)
             start = time.perf_counter()
             state = agent.adapt(info, data, method)
             write_adaptation(path, state, time.perf_counter() - start, seeds, method)

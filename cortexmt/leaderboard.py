@@ -9,6 +9,10 @@ A submission is a results file from ``cortexmt-eval`` placed at
 ``leaderboard/submissions/<agent>/<run>.json``. Validation only reads JSON: nothing in a
 submission is ever imported or executed. The agent a submission names is looked up in the
 registry (its registered class is imported, never constructed) to check its privileged flag.
+
+Results files are read in the current schema version (:data:`SCHEMA_VERSION`): an older file
+is migrated in memory when read (:func:`migrated`), never rewritten, since a results file is
+never edited once written.
 """
 
 from __future__ import annotations
@@ -28,8 +32,8 @@ from typing import Any
 import numpy as np
 
 from cortexmt.agents import _entry_points
-from cortexmt.catalogue import CATALOGUE
-from cortexmt.evaluation import FIRST_SEED
+from cortexmt.catalogue import CATALOGUE, ObservationConfig
+from cortexmt.evaluation import FIRST_SEED, SCHEMA_VERSION
 from cortexmt.fewshot import adaptation_dir
 from cortexmt.metrics import (
     aggregates,
@@ -156,6 +160,28 @@ def read_json(path: Path, follow_symlinks: bool = False) -> dict[str, Any]:
     return data
 
 
+def migrated(path: Path, data: dict[str, Any]) -> dict[str, Any]:
+    """A results file as the current schema reads it. Version 1 files predate ``render_size``:
+    their runs rendered at ``image_size`` and cropped nothing, so that is the value they get.
+    The validator, render, compare and verify all read files through here."""
+    if data.get("schema_version") != 1:
+        return data
+    if "render_size" in data:
+        raise SubmissionError(
+            f"{path}: field render_size: schema version 1 has no render_size (version 2 does); "
+            f"got schema_version 1 with render_size {data['render_size']!r}"
+        )
+    return {**data, "schema_version": SCHEMA_VERSION, "render_size": data.get("image_size")}
+
+
+def observation_of(path: Path, data: dict[str, Any]) -> ObservationConfig:
+    """The observation scale a (migrated) results file was measured at."""
+    try:
+        return ObservationConfig(data["image_size"], data["render_size"])
+    except ValueError as error:
+        raise SubmissionError(f"{path}: field render_size: {error}") from None
+
+
 def check_submission(path: Path, schema: dict[str, Any], in_board: bool = True) -> Submission:
     """Checks one submission; raises :class:`SubmissionError` on the first broken rule.
     ``in_board=False`` checks a results file that is not (yet) in a leaderboard folder
@@ -164,8 +190,9 @@ def check_submission(path: Path, schema: dict[str, Any], in_board: bool = True) 
     if in_board:
         check_regular_file(path)
         _check_run_name(path)
-    data = read_json(path, follow_symlinks=not in_board)
+    data = migrated(path, read_json(path, follow_symlinks=not in_board))
     _check_schema(path, data, schema)
+    observation_of(path, data)
     if in_board:
         _check_agent(path, data)
     _check_split_seeds(path, data)
@@ -399,8 +426,10 @@ def _is_own_adaptation_folder(path: Path) -> bool:
     if not _is_folder(path) or path.parent.parent.name != "submissions":
         return False
     results = path.with_name(path.name.removesuffix(".adapted"))
-    return path.name.endswith(".adapted") and adaptation_dir(results) == path and (
-        results.is_file() and not results.is_symlink()
+    return (
+        path.name.endswith(".adapted")
+        and adaptation_dir(results) == path
+        and (results.is_file() and not results.is_symlink())
     )
 
 
@@ -481,7 +510,14 @@ def _plus_minus(mean: float, error: float | None) -> str:
 
 def compare(a: Submission, b: Submission) -> str:
     """A markdown table of two runs and their difference A - B with its paired standard
-    error, over the aggregates whose tasks both ran on the same seeds."""
+    error, over the aggregates whose tasks both ran on the same seeds and at the same
+    observation scale (other frames are another benchmark)."""
+    scales = [observation_of(s.path, s.data) for s in (a, b)]
+    if scales[0] != scales[1]:
+        raise SubmissionError(
+            f"{a.path} was measured at {scales[0]}, {b.path} at {scales[1]}; runs at different "
+            "observation scales (image size, render size) are not compared"
+        )
     shared = set(a.data["tasks"]) & set(b.data["tasks"])
     for name in sorted(shared):
         seeds = [[e["seed"] for e in s.data["tasks"][name]["episodes"]] for s in (a, b)]

@@ -22,6 +22,7 @@ from cortexmt.leaderboard import (
     _episode_scores,
     _spread,
     check_all_submissions,
+    observation_of,
 )
 from cortexmt.metrics import (
     BOOTSTRAP_REPS,
@@ -149,7 +150,10 @@ def recipe(s: Submission) -> str | None:
     adaptation = s.data.get("adaptation") or {}
     shared = {
         "agent": s.data["agent"],
-        "evaluation": [s.data[k] for k in ("split", "first_seed", "episodes_per_task")],
+        "evaluation": [
+            s.data[k]
+            for k in ("split", "first_seed", "episodes_per_task", "image_size", "render_size")
+        ],
         "options": s.data.get("agent_options") or {},
         "adaptation": [adaptation.get("method"), adaptation.get("demos")],
         "config": config,
@@ -290,9 +294,9 @@ def render_readme(entries: Iterable[Submission]) -> str:
         "",
         "## Known tasks (multi-task setting)",
         "",
-        "| # | agent | run | split | episodes/task | Adroit | DMC | MetaWorld | Benchmarks avg | "
-        "Tasks avg | 95 % CI | IQM (95 % CI) | hardware |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| # | agent | run | split | episodes/task | scale | Adroit | DMC | MetaWorld | "
+        "Benchmarks avg | Tasks avg | 95 % CI | IQM (95 % CI) | hardware |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for rank, s in zip(_ranks(known, "tasks_avg"), known, strict=True):
         a, hw = s.data["aggregates"], s.data["hardware"]
@@ -300,12 +304,12 @@ def render_readme(entries: Iterable[Submission]) -> str:
         statistics = _statistics_cells(s, "tasks_avg", row_statistics(s, "tasks_avg"))
         lines.append(
             f"| {rank} | {cell_text(_agent_label(s))} | {_run_link(s)} | "
-            f"{s.data['split']} | {s.data['episodes_per_task']} | {cells} | "
+            f"{s.data['split']} | {s.data['episodes_per_task']} | {_scale(s)} | {cells} | "
             f"{_cell(a.get('benchmarks_avg'))} | {statistics} | "
             f"{cell_text(_hardware(hw))} |"
         )
     if not known:
-        lines.append("| | (no submissions yet) | | | | | | | | | | | |")
+        lines.append("| | (no submissions yet) | | | | | | | | | | | | |")
     lines += ["", "## Unseen tasks (few-shot setting)", ""] + _few_shot_tables(few_shot)
     grouped = [
         (key, seed_groups(rows))
@@ -349,6 +353,11 @@ def render_readme(entries: Iterable[Submission]) -> str:
     return "\n".join(lines)
 
 
+def _scale(s: Submission) -> str:
+    """The observation scale a row was measured at (``96px``, ``224px from 256``)."""
+    return observation_of(s.path, s.data).label
+
+
 def _hardware(hardware: dict) -> str:
     return f"{hardware.get('cpus', '?')} CPUs, {_plural(hardware.get('workers', '?'), 'worker')}"
 
@@ -373,8 +382,8 @@ def _adaptation_seconds(s: Submission) -> str:
 def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
     lines = [
         "| # | agent | run | adaptation | adaptation s/task, mean (range) | split | "
-        "episodes/task | few-shot mean (15 tasks) | 95 % CI | IQM (95 % CI) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "episodes/task | scale | few-shot mean (15 tasks) | 95 % CI | IQM (95 % CI) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     ranks = _ranks(few_shot, "few_shot_mean")
     for rank, s in zip(ranks, few_shot, strict=True):
@@ -382,11 +391,11 @@ def _few_shot_tables(few_shot: list[Submission]) -> list[str]:
         lines.append(
             f"| {rank} | {cell_text(_agent_label(s))} | {_run_link(s)} | "
             f"{cell_text(_adaptation_label(s))} | {_adaptation_seconds(s)} | {s.data['split']} | "
-            f"{s.data['episodes_per_task']} | "
+            f"{s.data['episodes_per_task']} | {_scale(s)} | "
             f"{_statistics_cells(s, 'few_shot_mean', statistics)} |"
         )
     if not few_shot:
-        return lines + ["| | (no submissions yet) | | | | | | | | |"]
+        return lines + ["| | (no submissions yet) | | | | | | | | | |"]
     header = " | ".join(
         f"{'#' + rank if rank != '†' else '†'} {cell_text(s.run)}"
         for rank, s in zip(ranks, few_shot, strict=True)

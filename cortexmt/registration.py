@@ -11,7 +11,13 @@ import importlib
 import gymnasium as gym
 import numpy as np
 
-from cortexmt.catalogue import CATALOGUE, DEFAULT_IMAGE_SIZE, FRAME_STACK, TaskSpec
+from cortexmt.catalogue import (
+    CATALOGUE,
+    DEFAULT_IMAGE_SIZE,
+    FRAME_STACK,
+    ObservationConfig,
+    TaskSpec,
+)
 from cortexmt.wrappers import (
     AddState,
     PadAction,
@@ -46,20 +52,40 @@ def check_options(pixels: bool, pixel_layout: str, state: bool) -> None:
         raise ValueError(f"pixel_layout={pixel_layout!r} needs pixels=True, got pixels=False")
 
 
+def observation_config(
+    image_size: int | None, render_size: int | None, observation: ObservationConfig | None
+) -> ObservationConfig:
+    """The scale asked for at make time, given either as ``image_size``/``render_size`` or
+    as one ``observation`` (what the harness and collection pass), never both."""
+    if observation is None:
+        image_size = DEFAULT_IMAGE_SIZE if image_size is None else image_size
+        return ObservationConfig(image_size, render_size)
+    if not isinstance(observation, ObservationConfig):
+        raise ValueError(f"observation must be an ObservationConfig, got {observation!r}")
+    if image_size is not None or render_size is not None:
+        raise ValueError(
+            f"give observation or image_size/render_size, not both: got observation="
+            f"{observation!r}, image_size={image_size!r}, render_size={render_size!r}"
+        )
+    return observation
+
+
 def make_task_env(
     task: str,
-    image_size: int = DEFAULT_IMAGE_SIZE,
+    image_size: int | None = None,
     render_size: int | None = None,
     pixels: bool = True,
     render_mode: str | None = None,
     pixel_layout: str = "frames",
     state: bool = False,
+    observation: ObservationConfig | None = None,
 ) -> gym.Env:
     """Builds the unified env of ``task`` (without the time limit, which gymnasium adds).
 
-    ``image_size``: side of the frames agents see; ``render_size``: side rendered before
-    the centre crop (paper scale: 256 -> 224). ``pixels=False`` skips rendering and
-    returns proprio only, for privileged agents that read the simulator state.
+    ``image_size``: side of the frames agents see (default 96); ``render_size``: side
+    rendered before the centre crop (paper scale: 256 -> 224); or both as one
+    ``observation=ObservationConfig(image_size, render_size)``. ``pixels=False`` skips
+    rendering and returns proprio only, for privileged agents that read the simulator state.
 
     ``pixel_layout``: ``"frames"`` (default) gives ``pixels`` of shape ``(3, H, W, 3)``,
     the last 3 frames oldest first; ``"channels"`` gives the same frames as one
@@ -76,11 +102,11 @@ def make_task_env(
     key stable-baselines3's callbacks read.
     """
     check_options(pixels, pixel_layout, state)
+    scale = observation_config(image_size, render_size, observation)
     spec = CATALOGUE.get(task)
     env = load_backend(spec)(
         spec,
-        image_size=image_size,
-        render_size=render_size,
+        observation=scale,
         pixels=pixels,
         render_mode=render_mode,
     )

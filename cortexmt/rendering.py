@@ -54,7 +54,7 @@ import weakref
 import mujoco
 import numpy as np
 
-from cortexmt.catalogue import Camera, RenderSettings
+from cortexmt.catalogue import Camera, ObservationConfig, RenderSettings
 
 #: The process that created a renderer while llvmpipe rasterised on threads of its own
 #: (osmesa with ``LP_NUM_THREADS`` other than 0): its forked children cannot render.
@@ -94,22 +94,6 @@ def _close_renderer(renderer: mujoco.Renderer, pid: int) -> None:
         renderer.close()
 
 
-def check_image_sizes(image_size: int, render_size: int | None) -> int:
-    """Validates the make-time image options and returns the render size."""
-    if isinstance(image_size, bool) or not isinstance(image_size, int) or image_size < 8:
-        raise ValueError(f"image_size must be an int >= 8, got {image_size!r}")
-    if render_size is None:
-        return image_size
-    if isinstance(render_size, bool) or not isinstance(render_size, int):
-        raise ValueError(f"render_size must be an int or None, got {render_size!r}")
-    if render_size < image_size:
-        raise ValueError(
-            f"render_size ({render_size}) must be >= image_size ({image_size}): "
-            "frames are centre-cropped, never upscaled"
-        )
-    return render_size
-
-
 def free_camera(model: mujoco.MjModel, data: mujoco.MjData, camera: Camera) -> mujoco.MjvCamera:
     """A free camera placed at ``camera.position`` and aimed at the target body's centre."""
     target = data.body(camera.target_body).xpos.copy()
@@ -124,18 +108,18 @@ def free_camera(model: mujoco.MjModel, data: mujoco.MjData, camera: Camera) -> m
 
 
 class FrameRenderer:
-    """Renders one camera of one model to ``(image_size, image_size, 3)`` uint8 frames."""
+    """Renders one camera of one model to ``(image_size, image_size, 3)`` uint8 frames,
+    at the ``observation`` scale."""
 
     def __init__(
         self,
         model: mujoco.MjModel,
         camera: Camera,
         settings: RenderSettings,
-        image_size: int,
-        render_size: int | None = None,
+        observation: ObservationConfig,
     ) -> None:
-        self.image_size = image_size
-        self.render_size = check_image_sizes(image_size, render_size)
+        self.image_size = observation.image_size
+        self.render_size = observation.render_size
         self._camera = camera
         if settings.msaa_samples is not None:
             # Read when the off-screen buffer is created, so it must be set first.
@@ -167,6 +151,20 @@ class FrameRenderer:
         _check_not_forked_from_threaded_osmesa()
         self._renderer.update_scene(data, camera=self._resolve_camera(data))
         return centre_crop(self._renderer.render(), self.image_size)
+
+    def segment(self, data: mujoco.MjData) -> np.ndarray:
+        """What each pixel of :meth:`render`'s frame shows: ``(image_size, image_size, 2)``
+        int32, the object's id and its ``mjtObj`` type (a geom, a site), ``-1`` for the
+        background. The same renderer, camera and crop as the frame, so a mask made from it
+        covers the frame's pixels exactly (masks of task objects, say)."""
+        _check_not_forked_from_threaded_osmesa()
+        self._renderer.update_scene(data, camera=self._resolve_camera(data))
+        self._renderer.enable_segmentation_rendering()
+        try:
+            ids = self._renderer.render()
+        finally:
+            self._renderer.disable_segmentation_rendering()
+        return centre_crop(ids, self.image_size)
 
     def close(self) -> None:
         self._finalizer()  # closes once; later calls do nothing

@@ -2,8 +2,9 @@
 their scores and returns bit for bit against the file.
 
 A results file records what reproduces each episode: agent, options, checkpoint (path and
-SHA-256), commit, split, image size, the command (whose ``--batch-size`` fixes the lockstep
-batches), the threads per worker and, for a few-shot run, its adaptation. An episode repeats
+SHA-256), commit, split, observation scale (image size, render size), the command (whose
+``--batch-size`` fixes the lockstep batches), the threads per worker and, for a few-shot run,
+its adaptation. An episode repeats
 exactly only if all of these do, and two of them are easy to miss:
 
 * The batch: a torch agent's forward pass over a batch of 10 rows can give a row other bits
@@ -49,7 +50,7 @@ from cortexmt.evaluation import (
     replay_batches,
     torch_threads,
 )
-from cortexmt.leaderboard import read_json
+from cortexmt.leaderboard import migrated, observation_of, read_json
 from cortexmt.provenance import git_commit
 
 #: The packages whose versions define the benchmark's physics and rendering (pyproject.toml
@@ -131,9 +132,9 @@ class Verification:
                     f"{e.replayed['return']!r}"
                 )
         lines.append(
-            "Replayed with the recorded agent, options, weights, split, image size, batches "
-            "and threads, on the pinned simulators: the recorded numbers were not produced by "
-            "this configuration, or by other code or another CPU (see the notes above)."
+            "Replayed with the recorded agent, options, weights, split, observation scale, "
+            "batches and threads, on the pinned simulators: the recorded numbers were not "
+            "produced by this configuration, or by other code or another CPU (see the notes above)."
         )
         return lines
 
@@ -157,11 +158,12 @@ def _task_table(task: str, episodes: list[Replayed]) -> list[str]:
 
 
 def load_results(path: Path, schema: dict[str, Any]) -> dict[str, Any]:
-    """The results file, checked against the leaderboard's schema only: verify replays any
-    results file (one task, a few episodes), not just complete submissions."""
+    """The results file (migrated to the current schema version), checked against the
+    leaderboard's schema only: verify replays any results file (one task, a few episodes),
+    not just complete submissions."""
     import jsonschema
 
-    data = read_json(path, follow_symlinks=True)
+    data = migrated(path, read_json(path, follow_symlinks=True))
     error = jsonschema.exceptions.best_match(
         jsonschema.Draft202012Validator(schema).iter_errors(data)
     )
@@ -235,7 +237,7 @@ def recorded_threads(data: dict[str, Any], arguments: list[str] | None) -> tuple
     )
 
 
-def recorded_config(data: dict[str, Any]) -> tuple[EvalConfig, list[str]]:
+def recorded_config(path: Path, data: dict[str, Any]) -> tuple[EvalConfig, list[str]]:
     """The run's :class:`EvalConfig` as far as an episode depends on it, and notes on how
     its batch size and threads are known."""
     arguments = harness_arguments(data)
@@ -251,7 +253,7 @@ def recorded_config(data: dict[str, Any]) -> tuple[EvalConfig, list[str]]:
         checkpoint=_checkpoint_to_load(data["checkpoint"], named),
         agent_options=tuple((data.get("agent_options") or {}).items()),
         batch_size=batch_size,
-        image_size=data["image_size"],
+        observation=observation_of(path, data),
         threads=threads,
         fewshot_demos=adaptation.get("demos", 0),
         adapt=adaptation.get("method", "te-search"),
@@ -412,7 +414,7 @@ def verify(
         raise ValueError(f"episodes per task must be >= 1, got {per_task}")
     seed = random.SystemRandom().randrange(2**32) if seed is None else seed
     data = load_results(path, schema)
-    config, notes = recorded_config(data)
+    config, notes = recorded_config(path, data)
     if checkpoint is not None:
         config = _elsewhere(config, data, checkpoint)
     notes.insert(0, check_simulators(data["commit"]))
@@ -484,7 +486,7 @@ def adaptation_files(
             result.notes.append(f"{task}: adaptation from the results file's state")
         else:
             say(f"verify: adapting to {task} again from its {adaptation['demos']} demos")
-            if not _adapt_again(agent, task, adaptation, writers, config.threads, path):
+            if not _adapt_again(agent, task, adaptation, writers, config, path):
                 result.adaptation_mismatches[task] = (
                     f"adapted again from demos {record['demo_seeds']}, it gives other arrays "
                     f"than the recorded file {record['sha256']}"
@@ -540,14 +542,14 @@ def _rebuilt_from_record(record: dict[str, Any], writers: list, path: Path) -> b
 
 
 def _adapt_again(
-    agent: Agent, task: str, adaptation: dict, writers: list, threads, path: Path
+    agent: Agent, task: str, adaptation: dict, writers: list, config: EvalConfig, path: Path
 ) -> bool:
     """Adapts to ``task`` again from the run's demos; ``True`` if that gives its file."""
     from cortexmt import fewshot
     from cortexmt.datasets import DatasetError
 
     try:
-        demos, seeds = fewshot.demonstrations(task, adaptation["demos"])
+        demos, seeds = fewshot.demonstrations(task, adaptation["demos"], config.observation)
     except DatasetError as error:
         raise VerifyError(
             f"{task}: its adaptation is not in the results file (only its hash), and adapting "
@@ -558,7 +560,7 @@ def _adapt_again(
         raise VerifyError(
             f"{task}: the run adapted from demo seeds {record['demo_seeds']}, found {seeds}"
         )
-    with torch_threads(threads):
+    with torch_threads(config.threads):
         state = agent.adapt(TaskInfo.of(task), demos, adaptation["method"])
     arrays = {k: np.ascontiguousarray(v) for k, v in state.items()}
     return _written_as_recorded(arrays, writers, record, path)

@@ -15,8 +15,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.error import ResetNeeded
 
-from cortexmt.catalogue import DEFAULT_IMAGE_SIZE, TaskSpec
-from cortexmt.rendering import FrameRenderer, check_image_sizes
+from cortexmt.catalogue import DEFAULT_OBSERVATION, ObservationConfig, TaskSpec
+from cortexmt.rendering import FrameRenderer
 from cortexmt.wrappers import check_action
 
 # Simulator seeds are drawn from the env's generator, so `reset(seed=s)` fixes a whole
@@ -32,24 +32,23 @@ class SimulatorEnv(gym.Env):
     def __init__(
         self,
         task: TaskSpec,
-        image_size: int = DEFAULT_IMAGE_SIZE,
-        render_size: int | None = None,
+        observation: ObservationConfig = DEFAULT_OBSERVATION,
         pixels: bool = True,
         render_mode: str | None = None,
     ) -> None:
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        check_image_sizes(image_size, render_size)
         self.task = task
         self.pixels = pixels
         self.render_mode = render_mode
+        #: The scale of the frames (render size, centre crop).
+        self.observation_config = observation
         self.action_space = spaces.Box(-1.0, 1.0, (task.action_dim,), np.float32)
-        observation = {"proprio": spaces.Box(-np.inf, np.inf, (task.proprio_dim,), np.float32)}
+        components = {"proprio": spaces.Box(-np.inf, np.inf, (task.proprio_dim,), np.float32)}
         if pixels:
-            observation["frame"] = spaces.Box(0, 255, (image_size, image_size, 3), np.uint8)
-        self.observation_space = spaces.Dict(observation)
-        self._image_size = image_size
-        self._render_size = render_size
+            size = observation.image_size
+            components["frame"] = spaces.Box(0, 255, (size, size, 3), np.uint8)
+        self.observation_space = spaces.Dict(components)
         self._renderer: FrameRenderer | None = None
         self._last_frame: np.ndarray | None = None
         self._needs_reset = True
@@ -135,10 +134,26 @@ class SimulatorEnv(gym.Env):
             observation["frame"] = self._last_frame
         return observation
 
+    @property
+    def mujoco_model(self):
+        """The ``MjModel`` that is rendered: the names behind :meth:`segmentation`'s ids."""
+        return self._mujoco()[0]
+
+    def segmentation(self) -> np.ndarray:
+        """The current frame's segmentation, pixel for pixel (:meth:`FrameRenderer.segment`):
+        ``(H, W, 2)`` int32 object id and ``mjtObj`` type, ``-1`` where nothing is drawn."""
+        if self._needs_reset:
+            raise ResetNeeded(f"{self.task.env_id}: call reset() before segmentation()")
+        model, data = self._mujoco()
+        return self._frame_renderer(model).segment(data)
+
     def _render_frame(self) -> np.ndarray:
         model, data = self._mujoco()
+        return self._frame_renderer(model).render(data)
+
+    def _frame_renderer(self, model) -> FrameRenderer:
         if self._renderer is None:
             self._renderer = FrameRenderer(
-                model, self.task.camera, self.task.render, self._image_size, self._render_size
+                model, self.task.camera, self.task.render, self.observation_config
             )
-        return self._renderer.render(data)
+        return self._renderer

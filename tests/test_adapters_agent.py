@@ -10,6 +10,7 @@ import torch
 from frozen_agents import fake_episode
 
 from cortexmt.agents import TaskInfo
+from cortexmt.catalogue import ObservationConfig
 from cortexmt.policies import encoders
 from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
 from cortexmt.policies.imitation.policy_files import save_policy
@@ -117,7 +118,7 @@ def test_fewshot_evaluation_adapts_once_and_records_the_embedding(
         split="test",
         episodes=1,
         checkpoint=str(path),
-        image_size=32,
+        observation=ObservationConfig(32),
         fewshot_demos=2,
         agent_options=(("search_steps", "3"),),
     )

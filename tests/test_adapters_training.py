@@ -90,7 +90,7 @@ def test_a_run_can_start_from_another_runs_checkpoint(
     from cortexmt.cli.train import main
     from cortexmt.policies.imitation.training import STATE_FILE
 
-    def no_datasets(tasks):
+    def no_datasets(tasks, observation):
         raise datasets.DatasetError("datasets reached")
 
     monkeypatch.setattr(datasets, "DemoWindows", no_datasets)
@@ -165,7 +165,7 @@ def test_run_keeps_the_best_validated_epoch_and_exports_a_model_card(
     monkeypatch.setattr(
         training,
         "score_on_validation_seeds",
-        lambda agent, checkpoint, tasks, episodes, out: {
+        lambda agent, checkpoint, tasks, episodes, out, observation: {
             "tasks": {"t": {"mean": scores[int(out.stem[-3:])]}}
         },
     )
@@ -197,7 +197,7 @@ def test_a_validation_interrupted_by_a_crash_is_done_on_resume(
 
     calls = []
 
-    def validate(agent, checkpoint, tasks, episodes, out):
+    def validate(agent, checkpoint, tasks, episodes, out, observation):
         calls.append(out.name)
         if len(calls) == 1:
             raise KeyboardInterrupt  # the machine goes away mid-validation

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from cortexmt.catalogue import get_task
+from cortexmt.catalogue import ObservationConfig, get_task
 from cortexmt.collection import _write_minari, collect
 from cortexmt.datasets import (
     DatasetError,
@@ -14,6 +14,8 @@ from cortexmt.datasets import (
 from cortexmt.envs.experts import make_expert
 
 TASK = "metaworld-drawer-open"
+#: The tiny scale of these tests' datasets.
+SMALL = ObservationConfig(8)
 
 
 def fake_episode(seed: int, steps: int, size: int = 8) -> dict[str, np.ndarray]:
@@ -33,13 +35,13 @@ def fake_episode(seed: int, steps: int, size: int = 8) -> dict[str, np.ndarray]:
 @pytest.fixture
 def fake_dataset(tmp_path):
     episodes = [fake_episode(0, 5), fake_episode(1, 3)]
-    _write_minari(get_task(TASK), episodes, 8, dataset_dir(TASK, 8, tmp_path), "test")
+    _write_minari(get_task(TASK), episodes, SMALL, dataset_dir(TASK, SMALL, tmp_path), "test")
     return tmp_path, episodes
 
 
 def test_round_trip_is_lossless(fake_dataset):
     home, written = fake_dataset
-    read = load_episodes(TASK, 8, home)
+    read = load_episodes(TASK, SMALL, home)
     assert len(read) == 2
     for original, loaded in zip(written, read, strict=True):
         for key in ("frames", "proprio", "actions", "rewards", "success", "seed"):
@@ -50,7 +52,7 @@ def test_frames_are_stored_compressed_and_lossless(fake_dataset):
     import h5py
 
     home, _ = fake_dataset
-    data_file = dataset_dir(TASK, 8, home) / "data" / "main_data.hdf5"
+    data_file = dataset_dir(TASK, SMALL, home) / "data" / "main_data.hdf5"
     with h5py.File(data_file, "r") as handle:
         frames = handle["episode_0/observations/frame"]
         assert frames.compression == "gzip" and frames.chunks == (1, 8, 8, 3)
@@ -76,7 +78,7 @@ def test_minari_users_find_the_datasets_and_rebuild_the_stacks(fake_dataset, mon
 
     home, written = fake_dataset
     monkeypatch.delenv("MINARI_DATASETS_PATH", raising=False)
-    dataset = minari_dataset(TASK, 8, home)  # nothing to set
+    dataset = minari_dataset(TASK, SMALL, home)  # nothing to set
     assert dataset.total_episodes == 2
     import os
 
@@ -88,12 +90,12 @@ def test_minari_users_find_the_datasets_and_rebuild_the_stacks(fake_dataset, mon
     assert stacks[:3, :, 0, 0, 0].tolist() == [[0, 0, 0], [0, 0, 1], [0, 1, 2]]
     assert stacks[5, :, 0, 0, 0].tolist() == [3, 4, 5]
     with pytest.raises(DatasetError, match="cortexmt-collect --tasks metaworld-hammer"):
-        minari_dataset("metaworld-hammer", 8, home)
+        minari_dataset("metaworld-hammer", SMALL, home)
 
 
 def test_windows_repeat_the_first_frame_and_share_storage(fake_dataset):
     home, _ = fake_dataset
-    windows = DemoWindows([TASK], 8, home)
+    windows = DemoWindows([TASK], SMALL, home)
     assert len(windows) == 5 + 3
     assert len(windows.frames) == 6 + 4  # each frame stored once
     # frames are filled with their step index, so a window shows which steps it holds
@@ -107,15 +109,15 @@ def test_windows_repeat_the_first_frame_and_share_storage(fake_dataset):
 
 def test_truncated_file_gives_a_clear_error(fake_dataset):
     home, _ = fake_dataset
-    data_file = dataset_dir(TASK, 8, home) / "data" / "main_data.hdf5"
+    data_file = dataset_dir(TASK, SMALL, home) / "data" / "main_data.hdf5"
     data_file.write_bytes(data_file.read_bytes()[:2000])
     with pytest.raises(DatasetError, match="main_data.hdf5 is corrupted or truncated"):
-        load_episodes(TASK, 8, home)
+        load_episodes(TASK, SMALL, home)
 
 
 def test_missing_dataset_says_how_to_build_it(tmp_path):
     with pytest.raises(DatasetError, match="cortexmt-collect --tasks metaworld-drawer-open"):
-        load_episodes(TASK, 8, tmp_path)
+        load_episodes(TASK, SMALL, tmp_path)
 
 
 def test_demo_seeds_stay_below_validation_and_test():
@@ -134,9 +136,9 @@ def test_unsolved_episodes_are_skipped_for_the_next_seeds(tmp_path, monkeypatch)
         return episode
 
     monkeypatch.setattr(collection, "record_episode", fake_record)
-    report = collect(TASK, 3, make_expert, image_size=8, home=tmp_path, progress=False)
+    report = collect(TASK, 3, make_expert, observation=SMALL, home=tmp_path, progress=False)
     assert (report.episodes, report.newly_recorded) == (3, 5)
-    assert [int(e["seed"]) for e in load_episodes(TASK, 8, tmp_path)] == [0, 2, 4]
+    assert [int(e["seed"]) for e in load_episodes(TASK, SMALL, tmp_path)] == [0, 2, 4]
     assert report.mean_score == 100.0
 
 
@@ -148,13 +150,13 @@ def test_a_dataset_grows_keeping_its_demos_first(tmp_path, monkeypatch):
     monkeypatch.setattr(
         collection, "record_episode", lambda spec, seed, size, make_expert: fake_episode(seed, 4)
     )
-    collect(TASK, 2, make_expert, image_size=8, home=tmp_path, progress=False)
-    before = load_episodes(TASK, 8, tmp_path)
-    report = collect(TASK, 4, make_expert, image_size=8, home=tmp_path, progress=False)
-    after = load_episodes(TASK, 8, tmp_path)
+    collect(TASK, 2, make_expert, observation=SMALL, home=tmp_path, progress=False)
+    before = load_episodes(TASK, SMALL, tmp_path)
+    report = collect(TASK, 4, make_expert, observation=SMALL, home=tmp_path, progress=False)
+    after = load_episodes(TASK, SMALL, tmp_path)
     assert report.episodes == 4 and [int(e["seed"]) for e in after] == [0, 1, 2, 3]
     assert content_digest(after[:2]) == content_digest(before)
-    assert sorted(p.name for p in dataset_dir(TASK, 8, tmp_path).parent.iterdir()) == [
+    assert sorted(p.name for p in dataset_dir(TASK, SMALL, tmp_path).parent.iterdir()) == [
         "expert-8px-v0"
     ]  # no scratch or set-aside copy left behind
 
@@ -165,31 +167,32 @@ def test_a_dataset_grows_keeping_its_demos_first(tmp_path, monkeypatch):
 
     monkeypatch.setattr(collection, "record_episode", changed)
     with pytest.raises(DatasetError, match="differ from the 4 it holds"):
-        collect(TASK, 5, make_expert, image_size=8, home=tmp_path, progress=False)
-    assert content_digest(load_episodes(TASK, 8, tmp_path)) == content_digest(after)
+        collect(TASK, 5, make_expert, observation=SMALL, home=tmp_path, progress=False)
+    assert content_digest(load_episodes(TASK, SMALL, tmp_path)) == content_digest(after)
 
 
 @pytest.mark.slow
 def test_collection_resumes_and_is_deterministic(tmp_path):
     first, second = tmp_path / "a", tmp_path / "b"
+    scale = ObservationConfig(16)
     # An interrupted run: one episode staged, nothing assembled yet.
     from cortexmt.collection import _stage_episode
     from cortexmt.datasets import dataset_id
 
-    staging = first / "staging" / dataset_id(TASK, 16)
-    _stage_episode(TASK, 0, 16, str(staging), make_expert)
-    report = collect(TASK, 2, make_expert, image_size=16, home=first, progress=False)
+    staging = first / "staging" / dataset_id(TASK, scale)
+    _stage_episode(TASK, 0, scale, str(staging), make_expert)
+    report = collect(TASK, 2, make_expert, observation=scale, home=first, progress=False)
     assert (report.episodes, report.newly_recorded) == (2, 1)
     assert not staging.exists()
     assert report.mean_score == 100.0
-    again = collect(TASK, 2, make_expert, image_size=16, home=first, progress=False)
+    again = collect(TASK, 2, make_expert, observation=scale, home=first, progress=False)
     assert again.newly_recorded == 0
-    collect(TASK, 2, make_expert, image_size=16, home=second, progress=False, workers=2)
-    assert content_digest(load_episodes(TASK, 16, first)) == content_digest(
-        load_episodes(TASK, 16, second)
+    collect(TASK, 2, make_expert, observation=scale, home=second, progress=False, workers=2)
+    assert content_digest(load_episodes(TASK, scale, first)) == content_digest(
+        load_episodes(TASK, scale, second)
     )
     with pytest.raises(DatasetError, match="holds 2 demonstrations, more than 1"):
-        collect(TASK, 1, make_expert, image_size=16, home=first, progress=False)
+        collect(TASK, 1, make_expert, observation=scale, home=first, progress=False)
 
 
 # Damage: every array of an episode, found in the file by the byte offset HDF5 gives its first
@@ -206,7 +209,7 @@ ARRAYS = [
 
 
 def data_file_of(home):
-    return dataset_dir(TASK, 8, home) / "data" / "main_data.hdf5"
+    return dataset_dir(TASK, SMALL, home) / "data" / "main_data.hdf5"
 
 
 def flip_bytes(data_file, array: str, episode: int = 1, count: int = 8) -> None:
@@ -286,7 +289,7 @@ def test_a_damaged_array_is_refused_by_demo_windows(fake_dataset, array):
     home, _ = fake_dataset
     flip_bytes(data_file_of(home), array)
     with pytest.raises(DatasetError, match=rf"main_data\.hdf5.*episode_1.*{array}"):
-        DemoWindows([TASK], 8, home)
+        DemoWindows([TASK], SMALL, home)
 
 
 @pytest.mark.parametrize("array", ARRAYS)
@@ -298,7 +301,7 @@ def test_a_damaged_array_is_refused_through_minari(fake_dataset, monkeypatch, ar
     home, _ = fake_dataset
     flip_bytes(data_file_of(home), array)
     with pytest.raises(DatasetError, match=r"main_data\.hdf5.*episode_1"):
-        list(minari_dataset(TASK, 8, home).iterate_episodes())
+        list(minari_dataset(TASK, SMALL, home).iterate_episodes())
     # Minari's own reader: HDF5 verifies the checksum and h5py raises (no silent NaNs).
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(home / "datasets"))
     dataset = minari.load_dataset(f"cortexmt/{TASK}/expert-8px-v0")
@@ -313,13 +316,13 @@ def test_collect_records_a_damaged_dataset_again(tmp_path, monkeypatch):
     monkeypatch.setattr(
         collection, "record_episode", lambda spec, seed, size, make_expert: fake_episode(seed, 4)
     )
-    collect(TASK, 2, make_expert, image_size=8, home=tmp_path, progress=False)
-    intact = content_digest(load_episodes(TASK, 8, tmp_path))
+    collect(TASK, 2, make_expert, observation=SMALL, home=tmp_path, progress=False)
+    intact = content_digest(load_episodes(TASK, SMALL, tmp_path))
     flip_bytes(data_file_of(tmp_path), "actions")
-    report = collect(TASK, 2, make_expert, image_size=8, home=tmp_path, progress=False)
+    report = collect(TASK, 2, make_expert, observation=SMALL, home=tmp_path, progress=False)
     assert (report.episodes, report.newly_recorded) == (2, 2)
     assert "episode_1" in report.replaced_damaged
-    assert content_digest(load_episodes(TASK, 8, tmp_path)) == intact
+    assert content_digest(load_episodes(TASK, SMALL, tmp_path)) == intact
 
 
 def test_datasets_written_before_checksums_load_and_get_them(fake_dataset, monkeypatch):
@@ -331,19 +334,19 @@ def test_datasets_written_before_checksums_load_and_get_them(fake_dataset, monke
     data_file = data_file_of(home)
     strip_checksums(data_file)
     assert not any(every_array(data_file).values())
-    before = load_episodes(TASK, 8, home)
-    assert content_digest(before) == content_digest(load_episodes(TASK, 8, home))
+    before = load_episodes(TASK, SMALL, home)
+    assert content_digest(before) == content_digest(load_episodes(TASK, SMALL, home))
     np.testing.assert_array_equal(before[1]["actions"], written[1]["actions"])
 
     def must_not_record(*args):
         raise AssertionError("an intact dataset is never recorded again")
 
     monkeypatch.setattr(collection, "record_episode", must_not_record)
-    report = collect(TASK, 2, make_expert, image_size=8, home=home, progress=False)
+    report = collect(TASK, 2, make_expert, observation=SMALL, home=home, progress=False)
     assert (report.episodes, report.newly_recorded, report.checksums_added) == (2, 0, True)
     assert all(every_array(data_file).values())
-    assert content_digest(load_episodes(TASK, 8, home)) == content_digest(before)
-    again = collect(TASK, 2, make_expert, image_size=8, home=home, progress=False)
+    assert content_digest(load_episodes(TASK, SMALL, home)) == content_digest(before)
+    again = collect(TASK, 2, make_expert, observation=SMALL, home=home, progress=False)
     assert not again.checksums_added
 
 

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from agent_packages import install_agent_package
 
+from cortexmt.catalogue import ObservationConfig
 from cortexmt.cli.eval import main as eval_main
 from cortexmt.evaluation import EvalConfig, EvaluationError, evaluate
 
@@ -384,13 +385,15 @@ def test_a_smaller_thread_count_the_user_set_is_kept(monkeypatch):
 # --- collection: a damaged staged episode ---------------------------------------------------
 
 COLLECT_TASK = "metaworld-drawer-open"
+COLLECT_SCALE = ObservationConfig(8)
 
 
-def _fake_episode(spec, seed, image_size, make_expert):
+def _fake_episode(spec, seed, observation, make_expert):
     """A solved 4-step episode (success at the last step), cheap to 'record'."""
     rng = np.random.default_rng(seed)
+    size = observation.image_size
     return {
-        "frames": np.full((5, image_size, image_size, 3), seed, np.uint8),
+        "frames": np.full((5, size, size, 3), seed, np.uint8),
         "proprio": rng.normal(size=(5, 30)).astype(np.float32),
         "actions": rng.uniform(-1, 1, (4, 30)).astype(np.float32),
         "rewards": rng.normal(size=4),
@@ -404,9 +407,9 @@ def _stage(home: Path, seeds) -> Path:
     from cortexmt.collection import _stage_episode
     from cortexmt.datasets import dataset_id
 
-    staging = home / "staging" / dataset_id(COLLECT_TASK, 8)
+    staging = home / "staging" / dataset_id(COLLECT_TASK, COLLECT_SCALE)
     for seed in seeds:
-        _stage_episode(COLLECT_TASK, seed, 8, str(staging), None)
+        _stage_episode(COLLECT_TASK, seed, COLLECT_SCALE, str(staging), None)
     return staging
 
 
@@ -419,13 +422,14 @@ def test_a_truncated_staged_episode_is_named_and_recorded_again(tmp_path, monkey
     staged.write_bytes(staged.read_bytes()[:200])  # a copy cut short
     with caplog.at_level(logging.WARNING, logger="cortexmt.collection"):
         report = collection.collect(
-            COLLECT_TASK, 2, None, image_size=8, home=tmp_path, progress=False
+            COLLECT_TASK, 2, None, observation=COLLECT_SCALE, home=tmp_path, progress=False
         )
     assert (report.episodes, report.newly_recorded) == (2, 1)
     (warning,) = [r.getMessage() for r in caplog.records]
     assert f"staged episode {staged} is unreadable" in warning and "recording it again" in warning
-    episodes = load_episodes(COLLECT_TASK, 8, tmp_path)
-    assert np.array_equal(episodes[1]["actions"], _fake_episode(None, 1, 8, None)["actions"])
+    episodes = load_episodes(COLLECT_TASK, COLLECT_SCALE, tmp_path)
+    recorded = _fake_episode(None, 1, COLLECT_SCALE, None)
+    assert np.array_equal(episodes[1]["actions"], recorded["actions"])
 
 
 def test_a_staged_episode_unreadable_right_after_recording_is_refused(tmp_path, monkeypatch):
@@ -436,4 +440,6 @@ def test_a_staged_episode_unreadable_right_after_recording_is_refused(tmp_path, 
     monkeypatch.setattr(collection, "_save_npz", lambda path, arrays: Path(path).write_bytes(b"PK"))
     message = r"staged episode .*episode_seed0000.npz is unreadable .* right after recording"
     with pytest.raises(DatasetError, match=message):
-        collection.collect(COLLECT_TASK, 1, None, image_size=8, home=tmp_path, progress=False)
+        collection.collect(
+            COLLECT_TASK, 1, None, observation=COLLECT_SCALE, home=tmp_path, progress=False
+        )

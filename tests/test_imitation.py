@@ -7,6 +7,7 @@ import pytest
 import torch
 from frozen_agents import TASKS, config
 
+from cortexmt.catalogue import ObservationConfig
 from cortexmt.policies import encoders
 from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
 from cortexmt.policies.encoders import CheckpointError
@@ -79,9 +80,10 @@ def test_a_validation_records_the_eval_command_that_reproduces_it(tmp_path, monk
     monkeypatch.setattr(eval_cli, "evaluate", evaluate)
     monkeypatch.setattr(eval_cli, "results_table", lambda results: "")
     out = tmp_path / "val epoch002.json"  # a space, which the command must quote
-    score_on_validation_seeds("adapters", tmp_path / "e.safetensors", TASKS, 5, out)
+    scale = ObservationConfig(64, 72)  # the training data's, which validation plays at
+    score_on_validation_seeds("adapters", tmp_path / "e.safetensors", TASKS, 5, out, scale)
     recorded = seen[0][0].command
-    assert recorded.startswith("cortexmt-eval ")
+    assert recorded.startswith("cortexmt-eval ") and seen[0][0].observation == scale
     assert eval_cli.main(shlex.split(recorded)[1:]) == 0
     assert seen[1] == seen[0]  # the same configuration, command included, and output
 
@@ -103,7 +105,7 @@ def test_training_cli_refuses_bad_numbers_and_task_names_before_reading_data(
     import cortexmt.datasets as datasets
     from cortexmt.cli.train import main
 
-    def no_datasets(tasks):
+    def no_datasets(tasks, observation):
         raise AssertionError("datasets reached")
 
     monkeypatch.setattr(datasets, "DemoWindows", no_datasets)

@@ -275,7 +275,8 @@ def test_headline_scores_carry_their_standard_error_interval_and_iqm(board):
     # Adroit, DMC, MetaWorld, Benchmarks avg, then Tasks avg ± its standard error (above),
     # its bootstrap interval and the IQM with its interval.
     prefix = (
-        "| 1 | demo | [run](submissions/demo/run.json) | test | 2 | 75.0 | 44.0 | 40.0 | 53.0 | "
+        "| 1 | demo | [run](submissions/demo/run.json) | test | 2 | 96px | 75.0 | 44.0 | 40.0 | "
+        "53.0 | "
         "**47.5** ± 5.0 | "
     )
     assert row.startswith(prefix) and row.endswith(" | 2 CPUs, 1 worker |")
@@ -343,7 +344,7 @@ def test_few_shot_runs_get_per_task_scores_and_a_demos_count_chart(board):
     write(board, few_shot_results(5, solved=3), agent="adapters", run="te-5")
     render(board)
     text = (board / "README.md").read_text()
-    assert "| te-search, 5 demos | 8 (1-15) | test | 3 | **20.0** ± 0.0 |" in text  # s 1..15
+    assert "| te-search, 5 demos | 8 (1-15) | test | 3 | 96px | **20.0** ± 0.0 |" in text  # s 1..15
     row = next(line for line in text.splitlines() if line.startswith("| metaworld-door-open |"))
     expected = few_shot_results(5, solved=3)["tasks"]["metaworld-door-open"]["mean"]
     assert row == f"| metaworld-door-open | {expected:.1f} |"
@@ -810,3 +811,65 @@ def test_no_seed_table_without_runs_on_several_seeds(board):
     write(board, results())
     render(board)
     assert "## Over training seeds" not in (board / "README.md").read_text()
+
+
+# --- issue 21, item 1: the observation scale in results files ----------------------------
+
+
+def at_scale(data: dict, image_size: int, render_size: int) -> dict:
+    """``data`` as a schema version 2 file measured at ``image_size`` cropped from
+    ``render_size``."""
+    return {**data, "schema_version": 2, "image_size": image_size, "render_size": render_size}
+
+
+def test_a_version_1_file_is_migrated_when_read_and_never_rewritten(board):
+    from cortexmt.leaderboard import migrated
+
+    path = write(board, results())  # schema_version 1, no render_size: what is committed
+    before = path.read_bytes()
+    submission = check_submission(path, schema())
+    assert (submission.data["schema_version"], submission.data["render_size"]) == (2, 96)
+    assert path.read_bytes() == before
+    assert migrated(path, at_scale(results(), 64, 72))["render_size"] == 72  # v2: as it is
+    with pytest.raises(SubmissionError, match="schema version 1 has no render_size"):
+        check_submission(write(board, {**results(), "render_size": 96}, run="odd"), schema())
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        (lambda d: d.pop("render_size"), "'render_size' is a required property"),
+        (lambda d: d.update(render_size=32), r"render_size \(32\) must be >= image_size \(64\)"),
+        (lambda d: d.update(schema_version=3), "field schema_version: 2 was expected"),
+    ],
+)
+def test_a_version_2_file_records_its_render_size(board, change, message):
+    data = at_scale(results(), 64, 72)
+    assert check_submission(write(board, data), schema()).data["render_size"] == 72
+    change(data)
+    with pytest.raises(SubmissionError, match=message):
+        check_submission(write(board, data, run="broken"), schema())
+
+
+def test_each_row_says_at_which_scale_it_was_measured(board):
+    write(board, results(), run="v1")
+    write(board, at_scale(results(agent="late"), 224, 256), agent="late", run="paper")
+    few_shot = at_scale(few_shot_results(5), 64, 72)
+    write(board, few_shot, agent="adapters", run="fs")
+    render(board)
+    text = (board / "README.md").read_text()
+    assert "| # | agent | run | split | episodes/task | scale | Adroit |" in text
+    assert "[v1](submissions/demo/v1.json) | test | 3 | 96px | " in text
+    assert "[paper](submissions/late/paper.json) | test | 3 | 224px from 256 | " in text
+    assert "| test | 3 | 64px from 72 | " in text  # the few-shot table's row
+
+
+def test_compare_refuses_runs_at_different_scales(board, capsys):
+    a = write(board, results(), run="a")  # version 1: 96 px, rendered at 96
+    b = write(board, at_scale(results(), 96, 112), run="b")
+    assert main(["compare", str(a), str(b), "--root", str(board)]) == 1
+    error = capsys.readouterr().err
+    assert f"{a} was measured at 96px, {b} at 96px from 112" in error
+    assert "different observation scales" in error
+    same = write(board, at_scale(results(), 96, 96), run="same")  # v2, the same scale as a
+    assert main(["compare", str(a), str(same), "--root", str(board)]) == 0

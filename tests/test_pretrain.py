@@ -245,7 +245,7 @@ def test_frame_pool_takes_pretraining_demos_and_noisy_rollouts_once(monkeypatch,
 
     monkeypatch.setattr(datasets, "load_episodes", lambda task, size, home=None: demos)
     monkeypatch.setattr(collection, "record_episode", fake_record)
-    frames = pretrain.task_frames("metaworld-hammer", 4, tmp_path)
+    frames = pretrain.task_frames("metaworld-hammer", 8, tmp_path)
     stride = pretrain.FRAME_STRIDE
     per_episode = len(range(0, 7, stride))
     assert len(frames) == (2 + pretrain.NOISY_ROLLOUTS) * per_episode
@@ -254,7 +254,7 @@ def test_frame_pool_takes_pretraining_demos_and_noisy_rollouts_once(monkeypatch,
         noise == pretrain.ACTION_NOISE and seed >= pretrain.NOISY_FIRST_SEED
         for _, seed, noise in calls
     )
-    again = pretrain.task_frames("metaworld-hammer", 4, tmp_path)
+    again = pretrain.task_frames("metaworld-hammer", 8, tmp_path)
     assert len(calls) == pretrain.NOISY_ROLLOUTS and np.array_equal(frames, again)
 
 

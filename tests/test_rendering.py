@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import cortexmt
-from cortexmt.catalogue import METAWORLD_CAMERA, Camera, RenderSettings
-from cortexmt.rendering import FrameRenderer, centre_crop, check_image_sizes, free_camera
+from cortexmt.catalogue import METAWORLD_CAMERA, Camera, ObservationConfig, RenderSettings
+from cortexmt.rendering import FrameRenderer, centre_crop, free_camera
 
 
 def _backend(task: str):
@@ -40,7 +40,7 @@ def test_fast_settings_change_the_picture_little():
     for label, settings in (("fast", RenderSettings()), ("stock", RenderSettings.stock())):
         backend = _backend("dmc-walker-walk")
         model, data = backend._mujoco()
-        renderer = FrameRenderer(model, Camera(index=0), settings, image_size=64)
+        renderer = FrameRenderer(model, Camera(index=0), settings, ObservationConfig(64))
         frames[label] = renderer.render(data).astype(np.int16)
         renderer.close()
     difference = np.abs(frames["fast"] - frames["stock"])
@@ -50,7 +50,8 @@ def test_fast_settings_change_the_picture_little():
 def test_msaa_setting_is_written_to_the_model():
     backend = _backend("adroit-pen")
     model, data = backend._mujoco()
-    FrameRenderer(model, Camera(name="vil_camera"), RenderSettings(msaa_samples=0), 16).render(data)
+    settings = RenderSettings(msaa_samples=0)
+    FrameRenderer(model, Camera(name="vil_camera"), settings, ObservationConfig(16)).render(data)
     assert model.vis.quality.offsamples == 0
 
 
@@ -58,17 +59,13 @@ def test_render_size_beyond_the_offscreen_buffer_is_rejected():
     backend = _backend("dmc-reacher-easy")
     model, _ = backend._mujoco()
     with pytest.raises(ValueError, match="off-screen buffer"):
-        FrameRenderer(model, Camera(index=0), RenderSettings(), image_size=64, render_size=4096)
+        FrameRenderer(model, Camera(index=0), RenderSettings(), ObservationConfig(64, 4096))
 
 
-def test_centre_crop_and_size_checks():
+def test_centre_crop():
     frame = np.arange(6 * 6 * 3).reshape(6, 6, 3)
     np.testing.assert_array_equal(centre_crop(frame, 4), frame[1:5, 1:5])
     assert centre_crop(frame, 6) is frame
-    assert check_image_sizes(224, 256) == 256
-    assert check_image_sizes(96, None) == 96
-    with pytest.raises(ValueError, match="int or None"):
-        check_image_sizes(96, 96.0)
 
 
 #: A red cube (half-size 0.2) 1.3 m in front of a camera with MuJoCo's default 45° fovy,

@@ -44,7 +44,7 @@ def test_training_cli_refuses_adapters_options_for_row_a(option, capsys, monkeyp
     import cortexmt.datasets as datasets
     from cortexmt.cli.train import main
 
-    def no_datasets(tasks):
+    def no_datasets(tasks, observation):
         raise AssertionError("refused options must stop the run before any dataset is read")
 
     monkeypatch.setattr(datasets, "DemoWindows", no_datasets)
@@ -60,7 +60,7 @@ def test_training_cli_gives_row_a_its_own_defaults(tmp_path, monkeypatch):
     from cortexmt.policies.single_task.configuration_single_task import SingleTaskTrainConfig
 
     seen = {}
-    monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks: "data")
+    monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks, observation: "data")
     monkeypatch.setattr(train_cli, "_train", lambda agent, cfg, data, wd: seen.update(cfg=cfg))
     argv = ["--agent", "single-task-cls", "--tasks", "adroit-pen", "--lr", "0.01"]
     assert train_cli.main([*argv, "--workdir", str(tmp_path)]) == 0

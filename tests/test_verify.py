@@ -13,6 +13,7 @@ from agent_packages import install_agent_package
 from frozen_agents import fake_episode
 
 import cortexmt.verify as verify_module
+from cortexmt.catalogue import ObservationConfig
 from cortexmt.cli.leaderboard import main
 from cortexmt.evaluation import EvalConfig, evaluate
 from cortexmt.verify import file_hashes
@@ -84,6 +85,16 @@ class BigAdapting(Adapting):
     """Too many numbers to be written into the results file: only the file's hash is."""
 
     SIZE = 5000
+
+
+class Seeing(Weighted):
+    """Actions that depend on the frames: an episode repeats only at the same scale."""
+
+    needs_pixels = True
+
+    def act(self, observations):
+        shade = observations["pixels"].mean(axis=(1, 2, 3, 4)) / 127.5 - 1.0
+        return np.clip(super().act(observations) + shade[:, None], -1, 1)
 '''
 
 ENTRY_POINTS = """
@@ -92,6 +103,7 @@ weighted = verify_agents:Weighted
 coupled = verify_agents:Coupled
 adapting = verify_agents:Adapting
 big-adapting = verify_agents:BigAdapting
+seeing = verify_agents:Seeing
 """
 
 
@@ -124,11 +136,16 @@ def demos(monkeypatch):
 
 def run(tmp_path: Path, agent: str = "random", name: str = "run.json", **options) -> Path:
     """A results file of the harness, with the command line that reproduces it."""
-    defaults = {"tasks": (TASK,), "split": "val", "episodes": 2, "image_size": 32}
+    defaults = {
+        "tasks": (TASK,),
+        "split": "val",
+        "episodes": 2,
+        "observation": ObservationConfig(32),
+    }
     fields = {**defaults, **options}
     arguments = ["--agent", agent, "--tasks", *fields["tasks"], "--split", fields["split"]]
-    arguments += ["--episodes", str(fields["episodes"])]
-    for key in ("checkpoint", "batch_size", "image_size", "fewshot_demos", "adapt"):
+    arguments += ["--episodes", str(fields["episodes"]), *fields["observation"].command_line()]
+    for key in ("checkpoint", "batch_size", "fewshot_demos", "adapt"):
         if key in fields:
             arguments += [f"--{key.replace('_', '-')}", str(fields[key])]
     command = shlex.join(["cortexmt-eval", *arguments])
@@ -169,6 +186,9 @@ def test_a_seed_chooses_the_same_episodes_and_none_draws_one(tmp_path, capsys):
     assert chosen[0] == chosen[1] and chosen[0].count("* |") == 2
     code, out, _ = verify(capsys, path, "--episodes", "1")
     assert code == 0 and "episodes chosen per task: 1 (--seed " in out
+    # Options may also come before the file, as in `verify --seed 3 RUN.json`.
+    assert main(["verify", "--episodes", "2", "--seed", "3", str(path)]) == 0
+    assert capsys.readouterr().out == chosen[0]
 
 
 @pytest.mark.parametrize("field", ["return", "score"])
@@ -312,3 +332,21 @@ def test_an_adaptation_file_is_the_same_bytes_every_time_it_is_written(tmp_path)
     assert len(digests) == 1
     record = fewshot.record(tmp_path / "0.safetensors", state)
     assert record["demo_seeds"] == [0, 1] and record["seconds"] == 1.5
+
+
+def test_a_run_is_replayed_at_its_scale_and_a_version_1_file_still_verifies(tmp_path, capsys):
+    path = run(tmp_path, "seeing", episodes=1, observation=ObservationConfig(32, 40))
+    assert json.loads(path.read_text())["render_size"] == 40
+    code, out, err = verify(capsys, path, "--episodes", "1")
+    assert code == 0, out + err
+    edit(path, lambda data: data.update(render_size=48))  # other frames, other actions
+    assert verify(capsys, path, "--episodes", "1")[0] == 1
+
+    def version_1(data):
+        del data["render_size"]
+        data["schema_version"] = 1
+
+    old = run(tmp_path, "seeing", name="old.json", episodes=1)  # 32 px, no crop
+    edit(old, version_1)  # as files written before render_size read
+    code, out, err = verify(capsys, old, "--episodes", "1")
+    assert code == 0, out + err

@@ -21,3 +21,34 @@ def resolve_tasks(parser: argparse.ArgumentParser, names: list[str]) -> list:
         return CATALOGUE.resolve(names)
     except KeyError as error:  # its text is args[0]: str() would print it quoted
         parser.error(error.args[0])
+
+
+def add_observation_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--image-size`` and ``--render-size``, the observation scale of collect, train and
+    eval; read them with :func:`observation_from`."""
+    from cortexmt.catalogue import DEFAULT_IMAGE_SIZE
+
+    parser.add_argument(
+        "--image-size",
+        type=int,
+        default=DEFAULT_IMAGE_SIZE,
+        help=f"side of the frames agents see, in pixels (default {DEFAULT_IMAGE_SIZE})",
+    )
+    parser.add_argument(
+        "--render-size",
+        type=int,
+        default=None,
+        help="side rendered before the centre crop to --image-size (default: no crop; the "
+        "paper scale is --image-size 224 --render-size 256)",
+    )
+
+
+def observation_from(parser: argparse.ArgumentParser, args: argparse.Namespace):
+    """The :class:`~cortexmt.catalogue.ObservationConfig` the options give; a size it refuses
+    is a usage error in its words."""
+    from cortexmt.catalogue import ObservationConfig
+
+    try:
+        return ObservationConfig(args.image_size, args.render_size)
+    except ValueError as error:
+        parser.error(str(error))

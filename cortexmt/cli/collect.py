@@ -7,8 +7,12 @@ import sys
 import time
 from collections.abc import Sequence
 
-from cortexmt.catalogue import DEFAULT_IMAGE_SIZE
-from cortexmt.cli import add_tasks_argument, resolve_tasks
+from cortexmt.cli import (
+    add_observation_arguments,
+    add_tasks_argument,
+    observation_from,
+    resolve_tasks,
+)
 from cortexmt.collection import CollectionReport, collect
 from cortexmt.datasets import DEFAULT_DEMOS, DatasetError, dataset_id, datasets_root
 from cortexmt.envs.experts import make_expert
@@ -23,10 +27,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         type=int,
         help="episodes per task (default: 25 per known task, 5 per unseen task)",
     )
-    parser.add_argument("--image-size", type=int, default=DEFAULT_IMAGE_SIZE)
+    add_observation_arguments(parser)
     parser.add_argument("--workers", type=int, default=1, help="parallel rollout processes")
     args = parser.parse_args(argv)
     specs = resolve_tasks(parser, args.tasks)
+    observation = observation_from(parser, args)
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
     command = recorded_command("cortexmt-collect", argv)
@@ -37,13 +42,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         start = time.perf_counter()
         try:
             report = collect(
-                spec.name, demos, make_expert, args.image_size, args.workers, command=command
+                spec.name, demos, make_expert, observation, args.workers, command=command
             )
         except (DatasetError, ValueError, FileNotFoundError) as error:
             print(f"{spec.name}: {error}", file=sys.stderr)
             return 1
         print(
-            f"| {spec.name} | {dataset_id(spec.name, args.image_size)} | {report.episodes} | "
+            f"| {spec.name} | {dataset_id(spec.name, observation)} | {report.episodes} | "
             f"{report.newly_recorded} | "
             f"{report.mean_score:.1f} | {time.perf_counter() - start:.0f} "
             f"| {report.size_bytes / 2**20:.1f} |",

@@ -7,8 +7,12 @@ import sys
 from collections.abc import Sequence
 
 from cortexmt.agents import list_agents
-from cortexmt.catalogue import DEFAULT_IMAGE_SIZE
-from cortexmt.cli import add_tasks_argument, resolve_tasks
+from cortexmt.cli import (
+    add_observation_arguments,
+    add_tasks_argument,
+    observation_from,
+    resolve_tasks,
+)
 from cortexmt.evaluation import EvalConfig, EvaluationError, evaluate
 from cortexmt.journal import JournalError
 from cortexmt.runfolder import recorded_command
@@ -62,7 +66,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="stop the run, naming agent, task and step, if one call of the agent's act (or "
         "reset) takes longer (default: no limit)",
     )
-    parser.add_argument("--image-size", type=int, default=DEFAULT_IMAGE_SIZE)
+    add_observation_arguments(parser)
     parser.add_argument("--out", help="results JSON (default: results/<agent>-<split>.json)")
     parser.add_argument("--video", metavar="DIR", help="write each task's first episode as mp4")
     parser.add_argument(
@@ -88,6 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"--agent-option expects KEY=VALUE, got {item!r}")
         options.append((key, value))
     tasks = tuple(spec.name for spec in resolve_tasks(parser, args.tasks))
+    observation = observation_from(parser, args)
     try:
         config = EvalConfig(
             agent=args.agent,
@@ -100,7 +105,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             batch_size=args.batch_size,
             threads=args.threads,
             step_timeout=args.step_timeout,
-            image_size=args.image_size,
+            observation=observation,
             video_dir=args.video,
             fewshot_demos=args.fewshot_demos,
             adapt=args.adapt,

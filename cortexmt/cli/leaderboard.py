@@ -67,7 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=None,
         help="with verify: the recorded weights at another path (held to the recorded hash)",
     )
-    args = parser.parse_args(argv)
+    args = parser.parse_intermixed_args(argv)  # options before or after the runs
     if len(args.runs) != RUNS[args.command]:
         parser.error(
             f"{args.command} takes {RUNS[args.command]} results files, got {len(args.runs)}"

@@ -5,7 +5,9 @@ presets); ``--agent single-task-cls`` trains row (a), one MLP per task on cached
 features. Options that only one of them has are refused for the other. A rerun of the same
 command resumes its work folder; a larger ``--epochs`` extends a finished adapters run.
 The frozen encoder's outputs on the datasets' frames are kept in ``$CORTEXMT_HOME/features``
-for the next run on the same frames and encoder.
+for the next run on the same frames and encoder. ``--image-size``/``--render-size`` choose
+the datasets' observation scale (default 96 px, no crop): the checkpoints record it and
+validation plays at it.
 """
 
 from __future__ import annotations
@@ -16,7 +18,12 @@ from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
 
-from cortexmt.cli import add_tasks_argument, resolve_tasks
+from cortexmt.cli import (
+    add_observation_arguments,
+    add_tasks_argument,
+    observation_from,
+    resolve_tasks,
+)
 from cortexmt.provenance import cortexmt_home
 from cortexmt.runfolder import recorded_command
 
@@ -60,6 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--agent", default="adapters", choices=AGENTS)
     add_tasks_argument(parser)
+    add_observation_arguments(parser)  # the datasets read, and the validation's scale
     # No defaults here: an unset option takes the agent's configuration default, and a set
     # one that the agent does not have is refused.
     numbers = {"--epochs", "--batch-size", "--seed", "--val-episodes", "--chunk"}
@@ -111,6 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if given:
             parser.error(f"{', '.join(given)}: options of --agent adapters, not {args.agent}")
     specs = resolve_tasks(parser, args.tasks)
+    observation = observation_from(parser, args)
     if any(spec.setting != "known" for spec in specs):
         parser.error("the agents train on known tasks only")
     options = ADAPTERS_ONLY | SHARED if adapters else SHARED
@@ -126,7 +135,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as error:
         parser.error(str(error))
     try:
-        data = DemoWindows(config.tasks)
+        data = DemoWindows(config.tasks, observation)
         workdir.mkdir(parents=True, exist_ok=True)
         command = recorded_command("cortexmt-train", argv)
         (workdir / "command.txt").write_text(command + "\n")

@@ -31,7 +31,12 @@ from cortexmt.policies.encoders import EncoderOutput, make_encoder
 from cortexmt.policies.imitation.batches import ChunkSampler
 from cortexmt.policies.imitation.features import encode_frames_once, encode_prefix_once
 from cortexmt.policies.imitation.objective import imitation_step
-from cortexmt.policies.imitation.policy_files import load_policy, save_policy
+from cortexmt.policies.imitation.policy_files import (
+    load_policy,
+    read_metadata,
+    save_policy,
+    trained_observation,
+)
 from cortexmt.policies.imitation.training import (
     STATE_FILE,
     TrainingError,
@@ -176,6 +181,7 @@ class AdaptersTrainer:
             epoch_file(self.workdir, self.epoch),
             self.policy,
             {"epoch": self.epoch, "train": asdict(self.config), "commit": git_commit()},
+            self.data.observation,
         )
         save_optimiser(self.state_path(), self.optimizer, self.epoch, asdict(self.config))
         return checkpoint
@@ -205,6 +211,12 @@ class AdaptersTrainer:
         if changed:
             raise TrainingError(
                 f"{self.workdir} holds a run with other {', '.join(changed)}; use a new --workdir"
+            )
+        trained = trained_observation(read_metadata(epoch_file(self.workdir, epoch)))
+        if trained != self.data.observation:
+            raise TrainingError(
+                f"{self.workdir} holds a run on frames at {trained}, these datasets are at "
+                f"{self.data.observation}; use a new --workdir"
             )
         load_optimiser(self.state_path(), self.optimizer)
         policy, _ = load_policy(
@@ -297,6 +309,7 @@ def _validate_if_due(trainer: AdaptersTrainer, row: dict) -> dict:
         config.tasks,
         config.val_episodes,
         trainer.workdir / f"val-epoch{epoch:03d}.json",
+        trainer.data.observation,
     )
     row = {**row, "val_tasks_avg": round(tasks_mean(results), 3)}
     run_log(trainer.workdir).add(row)

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from cortexmt.atomic import write_atomically
-from cortexmt.catalogue import CATALOGUE, known_task_names
+from cortexmt.catalogue import CATALOGUE, ObservationConfig, known_task_names
 from cortexmt.policies.encoders import (
     EncoderSpec,
     Preprocessing,
@@ -65,12 +65,13 @@ class PretrainConfig:
 
 
 def split_demos(task: str, image_size: int, home: Path | None = None):
-    """(pretraining demos, held-out demos) of a known task's dataset."""
+    """(pretraining demos, held-out demos) of a known task's dataset at ``image_size``
+    (the encoder's input, uncropped)."""
     from cortexmt.datasets import load_episodes
 
     if CATALOGUE.get(task).setting != "known":
         raise ValueError(f"pretraining reads known tasks only, got {task}")
-    episodes = load_episodes(task, image_size, home)
+    episodes = load_episodes(task, ObservationConfig(image_size), home)
     if len(episodes) <= HELD_OUT_DEMOS:
         raise ValueError(f"{task}: {len(episodes)} demos, need more than {HELD_OUT_DEMOS}")
     return episodes[:-HELD_OUT_DEMOS], episodes[-HELD_OUT_DEMOS:]
@@ -89,7 +90,8 @@ def task_frames(task: str, image_size: int, pool_dir: Path, home: Path | None = 
     frames = [episode["frames"][::FRAME_STRIDE] for episode in demos]
     spec = CATALOGUE.get(task)
     for seed in range(NOISY_FIRST_SEED, NOISY_FIRST_SEED + NOISY_ROLLOUTS):
-        rollout = record_episode(spec, seed, image_size, make_expert, action_noise=ACTION_NOISE)
+        observation = ObservationConfig(image_size)
+        rollout = record_episode(spec, seed, observation, make_expert, action_noise=ACTION_NOISE)
         frames.append(rollout["frames"][::FRAME_STRIDE])
     pooled = np.concatenate(frames)
     write_atomically(path, lambda tmp: np.savez(tmp, frames=pooled))

@@ -1,9 +1,10 @@
 """Agent checkpoints: the trained weights in safetensors, the frozen encoder by reference.
 
 A checkpoint file holds every trained tensor (adapters, aggregation, policy, task
-embeddings, heads) and, in its metadata, the model kind, its configuration and the encoder's
-name and weights digest. Loading rebuilds the encoder from its own weights and refuses a
-different file than the one the agent was trained on.
+embeddings, heads) and, in its metadata, the model kind, its configuration, the encoder's
+name and weights digest and the observation scale of the frames it was trained on.
+Loading rebuilds the encoder from its own weights and refuses a different file than the one
+the agent was trained on.
 
 A model class declares its own kind: ``checkpoint_kind`` (the name written into the file)
 and ``config_class`` (with ``to_dict`` / ``from_dict``); loading is always asked for a model
@@ -12,15 +13,24 @@ class, so a file of another kind is refused by name and this module knows no age
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
 
 from cortexmt.atomic import write_atomically
+from cortexmt.catalogue import DEFAULT_OBSERVATION, ObservationConfig
 from cortexmt.policies.encoders import CheckpointError, FrozenViT, make_encoder
 
 
-def save_policy(path: str | Path, policy, extra: dict[str, Any] | None = None):
+def save_policy(
+    path: str | Path,
+    policy,
+    extra: dict[str, Any] | None = None,
+    observation: ObservationConfig | None = None,
+):
+    """Writes the checkpoint; ``observation``: the scale of the frames it was trained on
+    (training runs give their datasets' scale)."""
     from safetensors.torch import save_file
 
     tensors = {k: v.detach().contiguous() for k, v in policy.trainable_state_dict().items()}
@@ -30,7 +40,16 @@ def save_policy(path: str | Path, policy, extra: dict[str, Any] | None = None):
         "encoder": json.dumps(policy.encoder.reference),
         "extra": json.dumps(extra or {}),
     }
+    if observation is not None:
+        metadata["observation"] = json.dumps(dataclasses.asdict(observation))
     return write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata))
+
+
+def trained_observation(metadata: dict[str, Any]) -> ObservationConfig:
+    """The observation scale a checkpoint (its :func:`read_metadata`) was trained at; those
+    written before the scale was recorded were all trained at the default one."""
+    recorded = metadata.get("observation")
+    return DEFAULT_OBSERVATION if recorded is None else ObservationConfig(**recorded)
 
 
 def read_metadata(path: str | Path) -> dict[str, Any]:

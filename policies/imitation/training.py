@@ -9,6 +9,7 @@ validation results; :func:`select_best` copies the best validated epoch to
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Sequence
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 
 from cortexmt.atomic import write_atomically
+from cortexmt.catalogue import ObservationConfig
 from cortexmt.runfolder import CsvLog, recorded_command
 
 #: The work folder's resume file (optimiser, epoch, configuration); its presence means a run.
@@ -108,17 +110,23 @@ def changed_fields(config: dict, saved: dict, defaults: dict, ignore=("epochs",)
 
 
 def score_on_validation_seeds(
-    agent: str, checkpoint: Path, tasks: Sequence[str], episodes: int, out: Path
+    agent: str,
+    checkpoint: Path,
+    tasks: Sequence[str],
+    episodes: int,
+    out: Path,
+    observation: ObservationConfig,
 ) -> dict:
-    """Scores ``checkpoint`` on validation seeds through the harness (journalled, resumable);
-    the results file records the ``cortexmt-eval`` command that reproduces it."""
+    """Scores ``checkpoint`` on validation seeds through the harness (journalled, resumable),
+    at the ``observation`` scale it was trained at; the results file records the
+    ``cortexmt-eval`` command that reproduces it."""
     from cortexmt.evaluation import EvalConfig, evaluate
 
     # Training waits for validation, so its workers may take every core.
     workers = min(2, os.cpu_count() or 1)
     arguments = ["--agent", agent, "--checkpoint", str(checkpoint), "--tasks", *tasks]
     arguments += ["--split", "val", "--episodes", str(episodes), "--batch-size", str(episodes)]
-    arguments += ["--workers", str(workers), "--out", str(out)]
+    arguments += [*observation.command_line(), "--workers", str(workers), "--out", str(out)]
     eval_config = EvalConfig(
         agent=agent,
         tasks=tuple(tasks),
@@ -127,6 +135,7 @@ def score_on_validation_seeds(
         checkpoint=str(checkpoint),
         batch_size=episodes,
         workers=workers,
+        observation=observation,
         command=recorded_command("cortexmt-eval", arguments),
     )
     return evaluate(eval_config, str(out), progress=False)
@@ -183,7 +192,7 @@ def export_checkpoint(best: Path, export: Path, workdir: Path, selection: str = 
     and validation scores). Returns the card's path."""
     import hashlib
 
-    from cortexmt.policies.imitation.policy_files import read_metadata
+    from cortexmt.policies.imitation.policy_files import read_metadata, trained_observation
     from cortexmt.runfolder import model_card, write_model_card
 
     write_atomically(export, lambda tmp: Path(tmp).write_bytes(best.read_bytes()))
@@ -197,6 +206,7 @@ def export_checkpoint(best: Path, export: Path, workdir: Path, selection: str = 
         model=metadata["kind"],
         config=metadata["config"],
         encoder=metadata["encoder"],
+        observation=dataclasses.asdict(trained_observation(metadata)),
         selected_epoch=metadata["extra"].get("epoch"),
         selection=selection,
         train=metadata["extra"].get("train"),

@@ -98,9 +98,15 @@ def run_single_task(
             "commit": git_commit(),
             "final_losses": losses,
         },
+        data.observation,
     )
     results = score_on_validation_seeds(
-        "single-task-cls", path, config.tasks, config.val_episodes, workdir / "val.json"
+        "single-task-cls",
+        path,
+        config.tasks,
+        config.val_episodes,
+        workdir / "val.json",
+        data.observation,
     )
     row = {
         "epoch": config.epochs,
