@@ -76,7 +76,9 @@ def render_demos_chart(entries: Iterable[Submission], path: Path) -> None:
 
 
 def _task_bars(axis, rows: Sequence[Submission], names: list[str], colors, title: str) -> None:
-    """Grouped bars: each task's mean over episodes, error bars its standard error."""
+    """Grouped bars: each task's mean over episodes, error bars its standard error;
+    ``colors`` by agent, or by results file (its path) where several runs of one agent
+    are compared."""
     width = 0.8 / len(rows)
     for k, s in enumerate(rows):
         scores = _episode_scores(s, names)
@@ -90,7 +92,7 @@ def _task_bars(axis, rows: Sequence[Submission], names: list[str], colors, title
             yerr=errors,
             capsize=2,
             error_kw={"elinewidth": 0.8, "capthick": 0.8},
-            color=colors[s.data["agent"]],
+            color=colors.get(s.path) or colors[s.data["agent"]],
             label=_legend_label(s),
         )
     short = [n.split("-", 1)[1] for n in names]  # the panel names the benchmark
@@ -102,11 +104,23 @@ def _task_bars(axis, rows: Sequence[Submission], names: list[str], colors, title
     axis.set_axisbelow(True)
 
 
-def render_chart(known: Sequence[Submission], few_shot: Sequence[Submission], path: Path) -> None:
+def render_chart(
+    known: Sequence[Submission],
+    few_shot: Sequence[Submission],
+    path: Path,
+    per_run: bool = False,
+) -> None:
     """Per-task scores of the headline runs: the known tasks one panel per benchmark, the
-    unseen tasks in a panel of their own, each set with its runs' legend."""
+    unseen tasks in a panel of their own, each set with its runs' legend. ``per_run``: any
+    results files (``cortexmt-viz bars``), a colour for each file rather than each agent."""
     plt = _pyplot()
     colors = _colors(known, few_shot)
+    if per_run:
+        palette = plt.get_cmap("tab10").colors
+        runs = dict.fromkeys(s.path for s in [*known, *few_shot])
+        colors |= {run: palette[i % len(palette)] for i, run in enumerate(runs)}
+    chosen = ("results files",) * 2 if per_run else ("best run", "best few-shot run")
+    of_each = "" if per_run else " of each agent"
     sections = [rows for rows in (known, few_shot) if rows]
     figure = plt.figure(figsize=(15, 4.6 * len(sections)), layout="constrained")
     subfigures = np.atleast_1d(figure.subfigures(len(sections), 1))
@@ -120,14 +134,14 @@ def render_chart(known: Sequence[Submission], few_shot: Sequence[Submission], pa
             title = f"{_BENCHMARK_TITLES[benchmark]}, known tasks"
             _task_bars(axis, known, groups[benchmark], colors, title)
         axes[0].set_ylabel("score (0-100), mean ± s.e.")
-        _legend(panel, axes[0], "known tasks: best run of each agent")
+        _legend(panel, axes[0], f"known tasks: {chosen[0]}{of_each}")
     if few_shot:
         panel = next(subfigure)
         axis = panel.subplots()
         names = task_groups()["few_shot_mean"]
         _task_bars(axis, few_shot, names, colors, "MetaWorld, unseen tasks (few-shot)")
         axis.set_ylabel("score (0-100), mean ± s.e.")
-        _legend(panel, axis, "unseen tasks: best few-shot run of each agent")
+        _legend(panel, axis, f"unseen tasks: {chosen[1]}{of_each}")
     _save(figure, path)
 
 
