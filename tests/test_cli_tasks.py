@@ -62,3 +62,18 @@ def test_a_task_typo_is_a_usage_error_in_the_catalogues_words(command, agent, ca
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert "metaworld-asembly" in last and ": error: " in last
     assert not last.split(": error: ", 1)[1].startswith(("'", '"')), last
+
+
+@pytest.mark.parametrize(
+    "command, first",
+    [
+        ("cortexmt.cli.eval", ["--agent", "random"]),
+        ("cortexmt.cli.viz", ["rollouts", "--agent", "random", "--out", "unused"]),
+    ],
+)
+def test_a_malformed_agent_option_is_a_usage_error_naming_it(command, first, capsys):
+    command_main = importlib.import_module(command).main
+    with pytest.raises(SystemExit) as stopped:
+        command_main([*first, "--agent-option", "no_equals_sign"])
+    assert stopped.value.code == 2
+    assert "--agent-option expects KEY=VALUE, got 'no_equals_sign'" in capsys.readouterr().err

@@ -52,3 +52,15 @@ def observation_from(parser: argparse.ArgumentParser, args: argparse.Namespace):
         return ObservationConfig(args.image_size, args.render_size)
     except ValueError as error:
         parser.error(str(error))
+
+
+def agent_options(parser: argparse.ArgumentParser, items: list[str]) -> tuple[tuple[str, str], ...]:
+    """``--agent-option KEY=VALUE`` items as pairs, in the order given; a malformed one is a
+    usage error naming it."""
+    options = []
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            parser.error(f"--agent-option expects KEY=VALUE, got {item!r}")
+        options.append((key, value))
+    return tuple(options)

@@ -10,6 +10,7 @@ from cortexmt.agents import list_agents
 from cortexmt.cli import (
     add_observation_arguments,
     add_tasks_argument,
+    agent_options,
     observation_from,
     resolve_tasks,
 )
@@ -85,12 +86,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if args.agent is None:
         parser.error("--agent is required (see --list-agents)")
-    options = []
-    for item in args.agent_option:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            parser.error(f"--agent-option expects KEY=VALUE, got {item!r}")
-        options.append((key, value))
+    options = agent_options(parser, args.agent_option)
     tasks = tuple(spec.name for spec in resolve_tasks(parser, args.tasks))
     observation = observation_from(parser, args)
     try:
@@ -100,7 +96,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             split=args.split,
             episodes=args.episodes,
             checkpoint=args.checkpoint,
-            agent_options=tuple(options),
+            agent_options=options,
             workers=args.workers,
             batch_size=args.batch_size,
             threads=args.threads,

@@ -22,6 +22,7 @@ from pathlib import Path
 from cortexmt.cli import (
     add_observation_arguments,
     add_tasks_argument,
+    agent_options,
     observation_from,
     resolve_tasks,
 )
@@ -212,12 +213,7 @@ def _embeddings(parser, args, command: str) -> None:
 def _rollouts(parser, args, command: str) -> None:
     from cortexmt.viz.rollouts import write_rollouts
 
-    options = []
-    for item in args.agent_option:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            parser.error(f"--agent-option expects KEY=VALUE, got {item!r}")
-        options.append((key, value))
+    options = agent_options(parser, args.agent_option)
     specs = resolve_tasks(parser, args.tasks)
     observation = observation_from(parser, args)
     write_rollouts(
@@ -229,7 +225,7 @@ def _rollouts(parser, args, command: str) -> None:
         observation,
         args.out,
         args.success_score,
-        tuple(options),
+        options,
         args.sheet_frames,
         command,
     )
