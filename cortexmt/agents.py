@@ -6,7 +6,8 @@ package registers one exactly as CortexMT registers its own::
     [project.entry-points."cortexmt.agents"]
     my-agent = "my_package.agent:MyAgent"
 
-The entry point names a callable (usually the class) taking ``checkpoint=None`` and
+The entry point names a callable (usually the class) taking ``checkpoint=None`` (and, for
+an agent that runs torch models, ``device="cpu"``: ``cortexmt-eval --device`` gives it) and
 returning an :class:`Agent`. Nothing is imported until an agent is asked for.
 """
 
@@ -124,34 +125,29 @@ def list_agents() -> list[str]:
     return sorted(_entry_points())
 
 
-def load_agent(name: str, checkpoint: str | None = None, **options: str) -> Agent:
+def load_agent(
+    name: str, checkpoint: str | None = None, *, device: str | None = None, **options: str
+) -> Agent:
     """Instantiates the agent registered as ``name``.
 
     ``options`` (strings, from ``cortexmt-eval --agent-option KEY=VALUE``) go to the agent's
     constructor as keyword arguments; an agent that does not take one says so (``ValueError``).
+    ``device`` (``cpu``, ``cuda``, ``cuda:N``) goes to agents whose constructor takes one (those
+    that run torch models); any other agent runs on the CPU and refuses another device.
     Whatever the agent's own code raises becomes an :class:`AgentError` naming it.
     """
-    points = _entry_points()
-    if name not in points:
-        raise KeyError(
-            f"no agent named {name!r}; registered agents: {', '.join(sorted(points)) or 'none'}"
-        )
-    where = f"agent {name!r} ({points[name].value})"
-    try:
-        factory = points[name].load()
-    except Exception as error:
-        raise AgentError(f"{where} could not be imported: {describe_error(error)}") from error
+    factory, where = _factory(name)
     if options:
-        import inspect
-
-        accepted = inspect.signature(factory).parameters
+        accepted = _parameters(factory)
         unknown = sorted(set(options) - set(accepted) - {"checkpoint"})
         if unknown and not any(p.kind is p.VAR_KEYWORD for p in accepted.values()):
-            takes = sorted(set(accepted) - {"checkpoint"})
+            takes = sorted(set(accepted) - {"checkpoint", "device"})
             raise ValueError(
                 f"agent {name!r} takes no option {unknown[0]!r} "
                 f"(its options: {', '.join(takes) or 'none'})"
             )
+    if device is not None and _check_device(name, factory, device):
+        options = {**options, "device": device}
     try:
         agent = factory(checkpoint=checkpoint, **options)
     except Exception as error:
@@ -160,3 +156,44 @@ def load_agent(name: str, checkpoint: str | None = None, **options: str) -> Agen
         got = type(agent).__name__
         raise AgentError(f"{where} did not return a cortexmt Agent (got {got})")
     return agent
+
+
+def check_device(name: str, device: str) -> None:
+    """Refuses (``ValueError``) a device other than the CPU for an agent that takes none,
+    before anything is loaded."""
+    _check_device(name, _factory(name)[0], device)
+
+
+def _check_device(name: str, factory: Any, device: str) -> bool:
+    """Whether ``factory`` takes a ``device``; ``ValueError`` if not and ``device`` is no CPU."""
+    accepted = _parameters(factory)
+    takes = "device" in accepted or any(p.kind is p.VAR_KEYWORD for p in accepted.values())
+    if not takes and device != "cpu":
+        raise ValueError(
+            f"agent {name!r} takes no device (its constructor has no device parameter), so it "
+            f"runs on the CPU: leave out --device {device}"
+        )
+    return takes
+
+
+def _factory(name: str) -> tuple[Any, str]:
+    """The callable registered as ``name`` and how messages name it."""
+    points = _entry_points()
+    if name not in points:
+        raise KeyError(
+            f"no agent named {name!r}; registered agents: {', '.join(sorted(points)) or 'none'}"
+        )
+    where = f"agent {name!r} ({points[name].value})"
+    try:
+        return points[name].load(), where
+    except Exception as error:
+        raise AgentError(f"{where} could not be imported: {describe_error(error)}") from error
+
+
+def _parameters(factory: Any) -> Any:
+    import inspect
+
+    try:
+        return inspect.signature(factory).parameters
+    except (TypeError, ValueError):  # a callable without a signature takes what it is given
+        return {"kwargs": inspect.Parameter("kwargs", inspect.Parameter.VAR_KEYWORD)}

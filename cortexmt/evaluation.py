@@ -25,7 +25,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import closing, contextmanager, nullcontext
+from contextlib import ExitStack, closing, contextmanager, nullcontext
 from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -33,8 +33,15 @@ from typing import Any
 
 import numpy as np
 
-from cortexmt import fewshot
-from cortexmt.agents import Agent, AgentError, TaskInfo, describe_error, load_agent
+from cortexmt import devices, fewshot
+from cortexmt.agents import (
+    Agent,
+    AgentError,
+    TaskInfo,
+    check_device,
+    describe_error,
+    load_agent,
+)
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, DEFAULT_OBSERVATION, ObservationConfig
 from cortexmt.journal import Journal
@@ -50,6 +57,8 @@ from cortexmt.workers import (
 #: The results schema (``leaderboard/schema.json``); version 2 added ``render_size``.
 SCHEMA_VERSION = 2
 FIRST_SEED = {"val": 400, "test": 500}
+#: Where batches are played: this machine's worker processes, or Ray actors.
+BACKENDS = ("local", "ray")
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +76,9 @@ class EvalConfig:
     checkpoint: str | None = None
     #: Keyword options for the agent's constructor, as (key, value) string pairs.
     agent_options: tuple[tuple[str, str], ...] = ()
-    workers: int = 1
+    #: Processes that play batches: worker processes, or Ray actors (``None``, Ray only: as
+    #: many as the cluster's CPUs hold at ``threads`` each).
+    workers: int | None = 1
     batch_size: int = 10
     #: The scale of the frames the agent sees (image size, render size before the crop).
     observation: ObservationConfig = DEFAULT_OBSERVATION
@@ -83,6 +94,13 @@ class EvalConfig:
     #: Seconds an agent's ``act`` (or ``reset``) may take before the run stops naming agent,
     #: task and step (``None``: no limit). It changes no episode, so no journal holds it.
     step_timeout: float | None = None
+    #: ``local`` (worker processes) or ``ray`` (actors on the Ray cluster at ``address``,
+    #: ``None``: a Ray instance started on this machine for the run). Scores do not depend
+    #: on it, so no journal holds it.
+    backend: str = "local"
+    address: str | None = None
+    #: Where agents that run torch models put them (``cpu``, ``cuda``, ``cuda:N``).
+    device: str = "cpu"
     command: str = ""
 
     def __post_init__(self) -> None:
@@ -94,8 +112,17 @@ class EvalConfig:
             )
         if self.fewshot_demos < 0:
             raise ValueError(f"fewshot_demos must be >= 0, got {self.fewshot_demos}")
-        if self.workers < 1 or self.batch_size < 1:
+        if self.backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {BACKENDS}, got {self.backend!r}")
+        if self.address is not None and self.backend != "ray":
+            raise ValueError("an address is a Ray cluster's: it needs backend 'ray'")
+        if self.workers is None and self.backend != "ray":
+            raise ValueError("workers=None (as many as the cluster holds) needs backend 'ray'")
+        if (self.workers is not None and self.workers < 1) or self.batch_size < 1:
             raise ValueError("workers and batch_size must be >= 1")
+        devices.check_name(self.device)
+        if "device" in dict(self.agent_options):
+            raise ValueError("the device is not an agent option: use --device")
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads must be >= 1, got {self.threads}")
         if self.step_timeout is not None and not self.step_timeout > 0:  # NaN included
@@ -136,16 +163,24 @@ class EvalConfig:
             shared["fewshot"] = {"demos": self.fewshot_demos, "adapt": self.adapt}
         if self.threads is not None:
             shared["threads"] = self.threads
+        if self.device != "cpu":
+            shared["device"] = self.device
         return {**shared, "commit": git_commit()}
 
     def threads_per_process(self) -> int:
         """``threads``, else the cores shared among the workers, or fewer if the user set
-        fewer (``OMP_NUM_THREADS``). A larger value the user set is not kept: it is one
-        process's count (``cortexmt-train``'s, say), and each of K workers taking it would
-        oversubscribe the cores K-fold."""
+        fewer (``OMP_NUM_THREADS``); a Ray actor's 1. A larger value the user set is not
+        kept: it is one process's count (``cortexmt-train``'s, say), and each of K workers
+        taking it would oversubscribe the cores K-fold."""
         if self.threads is not None:
             return self.threads
+        if self.backend == "ray":
+            return 1  # what each actor reserves of its node's CPUs
         return capped_by_user(max(1, usable_cores() // self.workers))
+
+    def plays_here(self) -> bool:
+        """Whether batches are played in this process (one local worker)."""
+        return self.backend == "local" and self.workers == 1
 
 
 def checkpoint_path(checkpoint: str | None, agent: Agent) -> str | None:
@@ -186,21 +221,27 @@ def _named_encoder(path: Path) -> dict[str, Any] | None:
 
 # --- one batch, in whichever process runs it ------------------------------------------
 
+#: The agents this process has built, by (name, checkpoint, options, device): a worker
+#: process or Ray actor builds each once and keeps it across batches.
 _AGENTS: dict[tuple, Agent] = {}
 
 
-def _agent(name: str, checkpoint: str | None, options: tuple[tuple[str, str], ...] = ()) -> Agent:
-    key = (name, checkpoint, options)
+def _agent(
+    name: str, checkpoint: str | None, options: tuple[tuple[str, str], ...], device: str
+) -> Agent:
+    key = (name, checkpoint, options, device)
     if key not in _AGENTS:
-        _AGENTS[key] = _load(name, checkpoint, options)
+        _AGENTS[key] = _load(name, checkpoint, options, device)
     return _AGENTS[key]
 
 
-def _load(name: str, checkpoint: str | None, options: tuple[tuple[str, str], ...]) -> Agent:
+def _load(
+    name: str, checkpoint: str | None, options: tuple[tuple[str, str], ...], device: str = "cpu"
+) -> Agent:
     """:func:`load_agent`, an agent's own failure to start made an :class:`EvaluationError`
     (the registry's refusals, an unknown name or option, stay ``KeyError``/``ValueError``)."""
     try:
-        return load_agent(name, checkpoint, **dict(options))
+        return load_agent(name, checkpoint, device=device, **dict(options))
     except AgentError as error:
         raise EvaluationError(str(error)) from error
 
@@ -278,16 +319,18 @@ def run_batch(
     agent_options: tuple[tuple[str, str], ...] = (),
     adaptation: str | None = None,
     step_timeout: float | None = None,
+    device: str = "cpu",
 ) -> list[dict[str, Any]]:
     """Plays one lockstep batch of episodes at the ``observation`` scale; returns one record
     per episode.
 
     With ``video_path``, the batch's first episode is also written there as an mp4.
-    ``step_timeout``: the seconds each of the agent's calls may take.
+    ``step_timeout``: the seconds each of the agent's calls may take; ``device``: where the
+    agent's models run.
     """
     import gymnasium as gym
 
-    agent = _agent(agent_name, checkpoint, agent_options)
+    agent = _agent(agent_name, checkpoint, agent_options, device)
     fewshot.apply(agent, task, adaptation)
     info = TaskInfo.of(task)
     spec = info.spec
@@ -352,9 +395,25 @@ def _write_video(path: Path, frames: list[np.ndarray], env) -> None:
 # --- the run --------------------------------------------------------------------------
 
 
-def _run_batches(
-    config: EvalConfig, pending, adaptations: dict[str, str]
-) -> Iterator[tuple[str, tuple[int, ...], list[dict]]]:
+@dataclass
+class _Run:
+    """One run of a call: what it plays, where its results and journal go, and the agent
+    loaded in this process (which describes the agent, adapts it in the few-shot setting
+    and, when batches are played here, plays them)."""
+
+    config: EvalConfig
+    out: Path
+    journal: Journal
+    agent: Agent
+    checkpoint: dict[str, Any] | None
+    adaptation: dict[str, Any] | None
+    adaptations: dict[str, str]
+    #: Seconds from the start of play to this run's last batch.
+    wall_time: float = 0.0
+
+
+def _arguments(config: EvalConfig, batches, adaptations: dict[str, str]) -> list[tuple]:
+    """``run_batch``'s arguments for each of ``batches`` of ``config``."""
     first = FIRST_SEED[config.split]
 
     def video(task: str, seeds: tuple[int, ...]) -> str | None:
@@ -362,7 +421,7 @@ def _run_batches(
             return None  # one video per task: its first episode
         return str(Path(config.video_dir) / f"{config.agent}_{task}_seed{first}.mp4")
 
-    arguments = [
+    return [
         (
             config.agent,
             config.checkpoint,
@@ -373,18 +432,44 @@ def _run_batches(
             config.agent_options,
             adaptations.get(task),
             config.step_timeout,
+            config.device,
         )
-        for task, seeds in pending
+        for task, seeds in batches
     ]
-    if config.workers == 1:
+
+
+def _run_batches(
+    config: EvalConfig, pending, adaptations: dict[str, str]
+) -> Iterator[tuple[str, tuple[int, ...], list[dict]]]:
+    for args, episodes in _played(config, _arguments(config, pending, adaptations), {}):
+        yield args[2], args[3], episodes
+
+
+def _played(
+    config: EvalConfig, arguments: list[tuple], played_on: dict[str, Any]
+) -> Iterator[tuple[tuple, list[dict]]]:
+    """Plays ``arguments`` (``run_batch``'s, of one run or several) where ``config`` says:
+    in this process, in local worker processes or in Ray actors; yields each batch's
+    arguments and episodes as it finishes. ``played_on`` gets what the results record of
+    where they were played."""
+    played_on["backend"] = config.backend
+    if config.backend == "local":
+        played_on.update(devices.describe(config.device))
+    if config.plays_here():
         with torch_threads(config.threads):
             for args in arguments:
-                yield args[2], args[3], run_batch(*args)
+                yield args, run_batch(*args)
         return
-    sharing = (config.threads_per_process(), config.threads is not None)
     try:
-        for args, episodes in play_in_workers(run_batch, arguments, config.workers, sharing):
-            yield args[2], args[3], episodes
+        if config.backend == "ray":
+            from cortexmt.ray_backend import play_on_ray
+
+            threads = config.threads_per_process()
+            where = (config.address, config.workers, threads, config.device)
+            yield from play_on_ray(run_batch, arguments, *where, played_on)
+        else:
+            sharing = (config.threads_per_process(), config.threads is not None)
+            yield from play_in_workers(run_batch, arguments, config.workers, sharing)
     except WorkerError as error:
         raise EvaluationError(str(error)) from None
 
@@ -411,8 +496,9 @@ def replay_batches(
     ``config``), as the run played them: the same lockstep batches, ``config.threads``
     torch threads, each task's adaptation file. ``cortexmt.verify`` checks results with it."""
     _AGENTS.clear()
-    _AGENTS[(config.agent, config.checkpoint, config.agent_options)] = agent
-    yield from _run_batches(replace(config, workers=1), batches, adaptations)
+    _AGENTS[(config.agent, config.checkpoint, config.agent_options, config.device)] = agent
+    here = replace(config, workers=1, backend="local", address=None)
+    yield from _run_batches(here, batches, adaptations)
 
 
 def evaluate(
@@ -422,50 +508,71 @@ def evaluate(
 
     ``out=None``: nothing is kept (journal and adaptations live in a temporary folder for the
     run). ``agent``: an instance to score instead of loading ``config.agent`` by name; it
-    lives in this process, so ``config.workers`` must be 1.
+    lives in this process, so ``config.workers`` must be 1 (local backend).
     """
     if out is None:
         with tempfile.TemporaryDirectory(prefix="cortexmt-eval-") as scratch:
-            return _evaluate(config, Path(scratch) / "results.json", progress, agent, keep=False)
-    return _evaluate(config, Path(out), progress, agent, keep=True)
+            outs = [Path(scratch) / "results.json"]
+            return _evaluate([config], outs, progress, agent, keep=False)[0]
+    return _evaluate([config], [Path(out)], progress, agent, keep=True)[0]
+
+
+def evaluate_many(
+    configs: Sequence[EvalConfig], outs: Sequence[str | Path], progress: bool = True
+) -> list[dict[str, Any]]:
+    """Runs (or resumes) several evaluations in one call, their batches fanned out together
+    over one backend (``cortexmt-eval --sweep``); each run's results file, journal and
+    resume are exactly :func:`evaluate`'s. Returns their results, in order. The runs share
+    how they are played (backend, address, workers, threads, device)."""
+    return _evaluate(list(configs), [Path(out) for out in outs], progress, None, keep=True)
 
 
 def _evaluate(
-    config: EvalConfig, out: Path, progress: bool, agent: Agent | None, keep: bool
-) -> dict[str, Any]:
-    if agent is not None and config.workers != 1:
-        raise ValueError(
-            f"an Agent object is scored in this process: workers must be 1, got {config.workers}"
-            " (register the agent to fan out over processes)"
-        )
-    _check_before_playing(config, out)
-    # Taken first, so that a second process on this --out is refused before loading anything.
-    with Journal(out, config.batches()).open() as journal:
-        # Fail early on a bad name or option; in-process batches reuse this instance.
-        if agent is None:
-            agent = _load(config.agent, config.checkpoint, config.agent_options)
-        checkpoint = checkpoint_record(checkpoint_path(config.checkpoint, agent))
-        journal.resume(config.fingerprint(checkpoint))
+    configs: list[EvalConfig], outs: list[Path], progress: bool, agent: Agent | None, keep: bool
+) -> list[dict[str, Any]]:
+    _check_runs(configs, outs, agent)
+    for config, out in zip(configs, outs, strict=True):
+        _check_before_playing(config, out, by_name=agent is None)
+    with ExitStack() as stack:
+        # Taken first, so that a second process on an --out is refused before loading anything.
+        journals = [
+            stack.enter_context(Journal(out, config.batches()).open())
+            for config, out in zip(configs, outs, strict=True)
+        ]
         _AGENTS.clear()
-        _AGENTS[(config.agent, config.checkpoint, config.agent_options)] = agent
-        adaptation, adaptations = _adapt(config, agent, out)
-        started = time.time()
-        _play(config, progress, journal, adaptations)
-        played = [(batch, journal.done[batch]) for batch in config.batches()]
-        results = _results(config, agent, checkpoint, played, time.time() - started)
-        if adaptation is not None:
-            results["adaptation"] = adaptation
-        if keep:
-            text = json.dumps(results, indent=1) + "\n"
-            write_atomically(out, lambda temporary: Path(temporary).write_text(text))
-        journal.delete()  # only now: the results file holds every batch
-    return results
+        runs = [
+            _prepare(config, out, journal, agent)
+            for config, out, journal in zip(configs, outs, journals, strict=True)
+        ]
+        played_on = _play(runs, progress)
+        return [_finish(run, played_on, keep) for run in runs]
 
 
-def _check_before_playing(config: EvalConfig, out: Path) -> None:
+def _check_runs(configs: list[EvalConfig], outs: list[Path], agent: Agent | None) -> None:
+    """Refuses what cannot be played together: an Agent object anywhere but in this process,
+    runs that differ in how they are played, two runs on one results file."""
+    playing = ("backend", "address", "workers", "threads", "device", "step_timeout")
+    first = configs[0]
+    if agent is not None and not (first.plays_here() and first.device == "cpu"):
+        raise ValueError(
+            "an Agent object is scored in this process, where its own code put it: workers must "
+            f"be 1 on the local backend and device 'cpu', got {first.workers} worker(s), backend "
+            f"{first.backend!r}, device {first.device!r} (register the agent to fan out)"
+        )
+    for config in configs[1:]:
+        differing = [k for k in playing if getattr(config, k) != getattr(first, k)]
+        if differing:
+            raise ValueError(f"runs played together must share {', '.join(differing)}")
+    if len({out.resolve() for out in outs}) < len(outs):
+        raise ValueError("two runs write the same results file")
+
+
+def _check_before_playing(config: EvalConfig, out: Path, by_name: bool) -> None:
     """Refuses at once what would otherwise fail later: a checkpoint that is not there
     (found when hashed, after loading) and an ``out`` that is a folder (found when the
-    results are written, after the whole run); a step timeout where no timer can run."""
+    results are written, after the whole run); a step timeout where no timer can run; a
+    device the agent does not take or this machine lacks (a Ray cluster's GPUs are counted
+    once it is reached); a Ray address nothing answers at."""
     if config.checkpoint is not None and not Path(config.checkpoint).is_file():
         what = "a folder, not a file" if Path(config.checkpoint).is_dir() else "no such file"
         raise EvaluationError(f"checkpoint {config.checkpoint}: {what}")
@@ -473,11 +580,51 @@ def _check_before_playing(config: EvalConfig, out: Path) -> None:
         example = out / f"{config.agent}-{config.split}.json"
         raise EvaluationError(f"--out {out} is a folder; name the results file, e.g. {example}")
     in_main_thread = threading.current_thread() is threading.main_thread()
-    if config.step_timeout is not None and config.workers == 1 and not in_main_thread:
+    if config.step_timeout is not None and config.plays_here() and not in_main_thread:
         raise ValueError(
             "step_timeout times in-process batches from the main thread only: call from it, "
             "or use workers >= 2"
         )
+    if by_name:
+        check_device(config.agent, config.device)
+    if config.backend == "local":
+        devices.check_available(config.device)
+    elif config.address is not None:
+        from cortexmt.ray_backend import probe
+
+        try:
+            probe(config.address)  # before anything loads: an unreachable cluster fails in seconds
+        except WorkerError as error:
+            raise EvaluationError(str(error)) from None
+
+
+def _prepare(config: EvalConfig, out: Path, journal: Journal, agent: Agent | None) -> _Run:
+    """Loads this process's copy of the agent (a bad name or option fails before anything
+    plays), checks that the journal is this run's and, in the few-shot setting, adapts.
+    The copy sits on ``config.device`` only if it plays the batches itself: elsewhere it
+    would hold device memory that the processes playing them need."""
+    here = config.device if config.plays_here() else "cpu"
+    if agent is None:
+        agent = _load(config.agent, config.checkpoint, config.agent_options, here)
+    checkpoint = checkpoint_record(checkpoint_path(config.checkpoint, agent))
+    journal.resume(config.fingerprint(checkpoint))
+    # In-process batches reuse this instance.
+    _AGENTS[(config.agent, config.checkpoint, config.agent_options, here)] = agent
+    adaptation, adaptations = _adapt(config, agent, out)
+    return _Run(config, out, journal, agent, checkpoint, adaptation, adaptations)
+
+
+def _finish(run: _Run, played_on: dict[str, Any], keep: bool) -> dict[str, Any]:
+    """The run's results, written to its file (if ``keep``) before its journal goes."""
+    played = [(batch, run.journal.done[batch]) for batch in run.config.batches()]
+    results = _results(run.config, run.agent, run.checkpoint, played, run.wall_time, played_on)
+    if run.adaptation is not None:
+        results["adaptation"] = run.adaptation
+    if keep:
+        text = json.dumps(results, indent=1) + "\n"
+        write_atomically(run.out, lambda temporary: Path(temporary).write_text(text))
+    run.journal.delete()  # only now: the results file holds every batch
+    return results
 
 
 def _adapt(config: EvalConfig, agent: Agent, out: Path) -> tuple[dict | None, dict[str, str]]:
@@ -493,29 +640,39 @@ def _adapt(config: EvalConfig, agent: Agent, out: Path) -> tuple[dict | None, di
     return adaptation, files
 
 
-def _play(
-    config: EvalConfig, progress: bool, journal: Journal, adaptations: dict[str, str]
-) -> None:
-    """Plays the batches the journal lacks, journalling each as it finishes."""
+def _play(runs: list[_Run], progress: bool) -> dict[str, Any]:
+    """Plays the batches the runs' journals lack, all runs' together, journalling each in
+    its own run's journal as it finishes; returns where they were played."""
     from tqdm import tqdm
     from tqdm.contrib.logging import logging_redirect_tqdm
 
-    pending = [b for b in config.batches() if b not in journal.done]
-    total = len(config.tasks) * config.episodes
+    owner: dict[tuple, _Run] = {}
+    for run in runs:
+        pending = [b for b in run.config.batches() if b not in run.journal.done]
+        for args in _arguments(run.config, pending, run.adaptations):
+            if args in owner:
+                raise ValueError(f"{owner[args].out} and {run.out} are the same run")
+            owner[args] = run
+    total = sum(len(run.config.tasks) * run.config.episodes for run in runs)
     bar = tqdm(
         total=total,
-        initial=total - sum(len(s) for _, s in pending),
+        initial=total - sum(len(args[3]) for args in owner),
         unit="ep",
-        desc=config.agent,
+        desc=runs[0].config.agent if len(runs) == 1 else f"{len(runs)} runs",
         disable=not progress,
     )
     # Reports (a worker's death) go above the bar, not into it.
     reports = logging_redirect_tqdm() if progress else nullcontext()
+    played_on: dict[str, Any] = {}
+    started = time.time()
     # Closed however the loop ends, so that its workers are stopped at once.
-    with bar, reports, closing(_run_batches(config, pending, adaptations)) as played:
-        for task, seeds, episodes in played:
-            journal.add(task, seeds, episodes)
-            bar.update(len(seeds))
+    with bar, reports, closing(_played(runs[0].config, list(owner), played_on)) as played:
+        for args, episodes in played:
+            run = owner[args]
+            run.journal.add(args[2], args[3], episodes)
+            run.wall_time = time.time() - started
+            bar.update(len(args[3]))
+    return played_on
 
 
 def _python_call(agent: Agent | str, arguments: dict[str, Any]) -> str:
@@ -572,8 +729,15 @@ def evaluate_agent(
 
 
 def _results(
-    config: EvalConfig, agent: Agent, checkpoint: dict[str, Any] | None, batches, wall_time: float
+    config: EvalConfig,
+    agent: Agent,
+    checkpoint: dict[str, Any] | None,
+    batches,
+    wall_time: float,
+    played_on: dict[str, Any],
 ) -> dict[str, Any]:
+    """The results file's contents; ``played_on``: the backend, device and (Ray) cluster that
+    played the batches, which the hardware block records beside this machine's."""
     tasks: dict[str, dict[str, Any]] = {}
     for (task, _), episodes in batches:
         tasks.setdefault(task, {"episodes": []})["episodes"].extend(episodes)
@@ -606,6 +770,7 @@ def _results(
             "python": platform.python_version(),
             "workers": config.workers,
             "threads_per_worker": config.threads_per_process(),
+            **played_on,
         },
         "wall_time_s": round(wall_time, 1),
         "created": datetime.now(UTC).isoformat(timespec="seconds"),

@@ -31,7 +31,7 @@ log = logging.getLogger(__name__)
 
 class WorkerError(RuntimeError):
     """A batch that could not be played in a worker: its worker died twice, or its error
-    could not be carried back."""
+    could not be carried back; or no worker could start (a Ray cluster not reached)."""
 
 
 def usable_cores() -> int:
@@ -102,13 +102,12 @@ class _Worker:
         """The finished batch's episodes (the worker's error is raised here); ``None`` if
         the worker died before sending them."""
         try:
-            outcome, value, text = self.connection.recv()
+            outcome = self.connection.recv()
         except (EOFError, OSError):
             return None
-        if outcome == "failed":
-            raise value from WorkerTraceback(text)
+        episodes = episodes_of(outcome)
         self.batch = None
-        return value
+        return episodes
 
 
 def play_in_workers(
@@ -164,31 +163,39 @@ def _replaced_if_dead(
 
 
 def _lost_batch(worker: _Worker, deaths: dict[tuple, str]) -> tuple:
-    """The batch a dead worker was playing, to play again; the second time a batch's worker
-    dies, an :class:`WorkerError` naming the batch and both deaths."""
-    task, seeds = worker.batch[2], worker.batch[3]
-    batch, how = f"{task} {list(seeds)}", _how_it_ended(worker.process)
+    """The batch a dead worker was playing, to play again (see :func:`count_death`)."""
+    how = _how_it_ended(worker.process)
     hint = ""
     if worker.process.exitcode == -signal.SIGKILL:
         hint = (
             ". SIGKILL is the out-of-memory killer's signal: if memory is short, use fewer workers"
         )
-    key = (task, tuple(seeds))
-    if key in deaths:
-        raise WorkerError(
-            f"{batch}: its worker died twice ({deaths[key]}, then {how}); not played a third "
-            f"time{hint}"
-        )
-    deaths[key] = how
+    count_death(deaths, worker.batch, how, hint)
     log.warning(
         "a worker (pid %d) died, %s, while playing %s; playing it again in a fresh process "
         "(once)%s",
         worker.process.pid,
         how,
-        batch,
+        batch_name(worker.batch),
         hint,
     )
     return worker.batch
+
+
+def count_death(deaths: dict[tuple, str], arguments: tuple, how: str, hint: str = "") -> None:
+    """Notes that the process playing ``arguments`` (``run_batch``'s) died ``how``; the
+    second death of one batch is a :class:`WorkerError` naming the batch and both deaths."""
+    if arguments in deaths:
+        raise WorkerError(
+            f"{batch_name(arguments)}: its worker died twice ({deaths[arguments]}, then {how}); "
+            f"not played a third time{hint}"
+        )
+    deaths[arguments] = how
+
+
+def batch_name(arguments: tuple) -> str:
+    """A batch as messages name it, from its ``run_batch`` arguments: task and seeds."""
+    return f"{arguments[2]} {list(arguments[3])}"
 
 
 def _how_it_ended(process: Any) -> str:
@@ -223,14 +230,25 @@ def _serve(connection: Any, play: Callable, threads: int, exact: bool) -> None:
             arguments = connection.recv()
         except EOFError:
             return
-        connection.send(_outcome(play, arguments))
+        connection.send(outcome_of(play, arguments))
 
 
-def _outcome(play: Callable, arguments: tuple) -> tuple[str, Any, str | None]:
+def outcome_of(play: Callable, arguments: tuple) -> tuple[str, Any, str | None]:
+    """``play(*arguments)`` as a worker sends it back: its episodes, or its error (whatever
+    it is, Ctrl-C included: the harness decides) with the traceback as text."""
     try:
         return "done", play(*arguments), None
-    except BaseException as error:  # the harness decides; this process just reports it
+    except BaseException as error:
         return "failed", _portable(error), traceback.format_exc()
+
+
+def episodes_of(outcome: tuple[str, Any, str | None]) -> list[dict[str, Any]]:
+    """The episodes of an :func:`outcome_of`, or its error raised here, with the worker's
+    traceback as its cause."""
+    status, value, text = outcome
+    if status == "failed":
+        raise value from WorkerTraceback(text)
+    return value
 
 
 def _portable(error: BaseException) -> BaseException:

@@ -185,3 +185,28 @@ def test_an_agent_reports_how_its_checkpoint_was_trained(agent, card):
     model_card = json.loads((WEIGHTS_DIR / card).read_text())
     assert training["train"] == model_card["train"]
     assert training["commit"] == model_card["trained_at_commit"]
+
+
+@pytest.mark.skipif(
+    not torch.cuda.is_available(), reason="needs a CUDA GPU (torch.cuda.is_available() is False)"
+)
+def test_the_agent_on_cuda_acts_as_on_the_cpu_and_adapts_on_the_cpu(data, small_encoder, tmp_path):
+    from cortexmt.policies.adapters.agent import AdaptersAgent
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
+
+    torch.manual_seed(0)
+    policy = AdaptersPolicy(AdaptersConfig(encoder="small-test", embedding_dim=8), small_encoder)
+    path = str(save_policy(tmp_path / "p.safetensors", policy.eval()))
+    frames = np.random.default_rng(0).integers(0, 256, (2, 3, 32, 32, 3), dtype=np.uint8)
+    observations = {"pixels": frames, "proprio": np.zeros((2, 30), np.float32)}
+    actions = {}
+    for device in ("cpu", "cuda"):
+        agent = AdaptersAgent(path, task_embedding="random", search_steps=2, device=device)
+        agent.reset(TaskInfo.of("metaworld-hammer"), [500, 501])
+        actions[device] = agent.act(observations)
+    np.testing.assert_allclose(actions["cuda"], actions["cpu"], atol=1e-4)
+    state = agent.adapt(TaskInfo.of("metaworld-door-open"), data, "te-search")
+    assert next(agent.policy.parameters()).device.type == "cuda"  # back where it plays
+    agent.set_adaptation(TaskInfo.of("metaworld-door-open"), state)
+    agent.reset(TaskInfo.of("metaworld-door-open"), [500, 501])
+    assert agent.act(observations).shape == (2, 30)

@@ -13,9 +13,14 @@ from cortexmt.cli import (
     observation_from,
     resolve_tasks,
 )
-from cortexmt.evaluation import EvalConfig, EvaluationError, evaluate
+from cortexmt.devices import DEVICES_HELP, DeviceError
+from cortexmt.evaluation import BACKENDS, EvalConfig, EvaluationError, evaluate, evaluate_many
 from cortexmt.journal import JournalError
 from cortexmt.runfolder import recorded_command
+from cortexmt.sweep import SweepError, read_sweep
+
+#: What stops a run with a one-line message and exit code 1.
+RUN_ERRORS = (EvaluationError, JournalError, DeviceError, KeyError, ValueError)
 
 
 def results_table(results: dict) -> str:
@@ -29,7 +34,7 @@ def results_table(results: dict) -> str:
     return "\n".join(lines)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cortexmt-eval", description=__doc__)
     parser.add_argument("--list-agents", action="store_true", help="list registered agents")
     parser.add_argument("--agent", help="a registered agent name")
@@ -41,6 +46,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="KEY=VALUE",
         help="an option for the agent's constructor (repeatable), e.g. task_embedding=random",
     )
+    parser.add_argument(
+        "--sweep",
+        metavar="FILE",
+        help="several runs in one call (.toml or .json: each an agent, checkpoint, options and "
+        "--out), their batches played together; the other options are shared",
+    )
     add_tasks_argument(parser)
     parser.add_argument(
         "--split",
@@ -49,14 +60,37 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="val: seeds 400+i, test: seeds 500+i (default: test)",
     )
     parser.add_argument("--episodes", type=int, default=100, help="episodes per task (default 100)")
-    parser.add_argument("--workers", type=int, default=1, help="parallel worker processes")
+    parser.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="local",
+        help="local: worker processes on this machine (default); ray: Ray actors",
+    )
+    parser.add_argument(
+        "--address",
+        help="with --backend ray: the cluster's head node, HOST:PORT (or auto: the cluster this "
+        "machine is in; default: a Ray instance started on this machine for the run)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="parallel worker processes, or Ray actors (default: 1 locally; with Ray, as many "
+        "as the cluster's CPUs hold at --threads each)",
+    )
     parser.add_argument("--batch-size", type=int, default=10, help="episodes per lockstep batch")
     parser.add_argument(
         "--threads",
         type=int,
         default=None,
-        help="math threads per worker (default: the cores shared among the workers); the "
-        "same --threads gives a torch agent the same episodes whatever --workers",
+        help="math threads per worker (default: the cores shared among the workers; a Ray "
+        "actor's 1, the CPUs it reserves); the same --threads gives a torch agent the same "
+        "episodes whatever --workers and --backend",
+    )
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        help=f"where agents that run torch models put them: {DEVICES_HELP} (default cpu)",
     )
     parser.add_argument(
         "--step-timeout",
@@ -79,12 +113,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--adapt", default="te-search", help="the agent's adaptation method (default te-search)"
     )
-    args = parser.parse_args(argv)
-    if args.list_agents:
-        print("\n".join(list_agents()))
-        return 0
-    if args.agent is None:
-        parser.error("--agent is required (see --list-agents)")
+    return parser
+
+
+def _config(
+    parser: argparse.ArgumentParser, args: argparse.Namespace, argv: Sequence[str] | None
+) -> tuple[EvalConfig, str]:
+    """The run the options describe, and its results file; ``argv`` is recorded with it."""
     options = []
     for item in args.agent_option:
         key, sep, value = item.partition("=")
@@ -93,6 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         options.append((key, value))
     tasks = tuple(spec.name for spec in resolve_tasks(parser, args.tasks))
     observation = observation_from(parser, args)
+    workers = args.workers if args.workers is not None or args.backend == "ray" else 1
     try:
         config = EvalConfig(
             agent=args.agent,
@@ -101,10 +137,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             episodes=args.episodes,
             checkpoint=args.checkpoint,
             agent_options=tuple(options),
-            workers=args.workers,
+            workers=workers,
             batch_size=args.batch_size,
             threads=args.threads,
             step_timeout=args.step_timeout,
+            backend=args.backend,
+            address=args.address,
+            device=args.device,
             observation=observation,
             video_dir=args.video,
             fewshot_demos=args.fewshot_demos,
@@ -113,15 +152,73 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except (KeyError, ValueError) as error:
         parser.error(str(error))
-    out = args.out or f"results/{args.agent}-{args.split}.json"
+    return config, args.out or f"results/{args.agent}-{args.split}.json"
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    if args.list_agents:
+        print("\n".join(list_agents()))
+        return 0
+    if args.sweep is not None:
+        return _sweep(parser, args, list(sys.argv[1:] if argv is None else argv))
+    if args.agent is None:
+        parser.error("--agent is required (see --list-agents)")
+    config, out = _config(parser, args, argv)
     try:
         results = evaluate(config, out)
-    except (EvaluationError, JournalError, KeyError, ValueError) as error:
+    except RUN_ERRORS as error:
         print(f"cortexmt-eval: {error}", file=sys.stderr)
         return 1
     print(results_table(results))
     print(f"\nresults written to {out}")
     return 0
+
+
+def _sweep(parser: argparse.ArgumentParser, args: argparse.Namespace, argv: list[str]) -> int:
+    """Every run of the sweep file, each configured (and recorded) as the command line that
+    makes it alone: the shared options, then its own."""
+    for option in ("agent", "checkpoint", "agent_option", "out", "video"):
+        if getattr(args, option):
+            flag = "--" + option.replace("_", "-")
+            parser.error(f"{flag} belongs to a single run: with --sweep, each entry gives its own")
+    try:
+        runs = read_sweep(args.sweep)
+    except SweepError as error:
+        print(f"cortexmt-eval: {error}", file=sys.stderr)
+        return 1
+    shared = _without_option(argv, "--sweep")
+    configs, outs = [], []
+    for run in runs:
+        own = shared + run.arguments()
+        config, out = _config(parser, parser.parse_args(own), own)
+        configs.append(config)
+        outs.append(out)
+    try:
+        everything = evaluate_many(configs, outs)
+    except RUN_ERRORS as error:
+        print(f"cortexmt-eval: {error}", file=sys.stderr)
+        return 1
+    for out, results in zip(outs, everything, strict=True):
+        print(f"{results['agent']} -> {out}\n{results_table(results)}\n")
+    return 0
+
+
+def _without_option(argv: list[str], option: str) -> list[str]:
+    """``argv`` without ``option`` and its value, however argparse accepted it (``--opt V``,
+    ``--opt=V`` or an abbreviation)."""
+    kept, skip = [], False
+    for token in argv:
+        if skip:
+            skip = False
+            continue
+        name, equals, _ = token.partition("=")
+        if name.startswith("--") and len(name) > 2 and option.startswith(name):
+            skip = not equals
+            continue
+        kept.append(token)
+    return kept
 
 
 if __name__ == "__main__":

@@ -51,6 +51,7 @@ class AdaptersAgent(Agent):
         task_embedding: str = "learned",
         search_steps: int | str = SearchConfig.steps,
         finetune_steps: int | str = FinetuneConfig.steps,
+        device: str = "cpu",
     ) -> None:
         if task_embedding not in TASK_EMBEDDINGS:
             raise ValueError(
@@ -62,6 +63,8 @@ class AdaptersAgent(Agent):
         self.path, self.policy, self.metadata = load_agent_checkpoint(
             checkpoint, DEFAULT_CHECKPOINT, AdaptersPolicy
         )
+        self.device = torch.device(device)
+        self.policy.to(self.device)
         #: Embeddings found by few-shot adaptation, by task name.
         self.adapted: dict[str, torch.Tensor] = {}
         #: Fine-tuned weights by task name (``finetune``); other tasks use the trained ones.
@@ -108,21 +111,30 @@ class AdaptersAgent(Agent):
         if method not in ADAPT_METHODS:
             raise ValueError(f"the adapters agent adapts by {ADAPT_METHODS}, got {method!r}")
         self._load_weights_for(None)
-        if method == "te-search":
-            embedding, _ = search_embedding(self.policy, demonstrations, self.search, progress=True)
-            state = {"embedding": embedding.numpy()}
-        else:
-            embedding, weights, _ = finetune(
-                self.policy, demonstrations, self.finetuning, progress=True
-            )
-            state = {"embedding": embedding.numpy()}
-            state.update({WEIGHTS_PREFIX + k: v.numpy() for k, v in weights.items()})
+        # On the CPU whatever the device: the adaptation code builds its batches there, and
+        # an adaptation is then the same arrays whichever device plays the episodes.
+        self.policy.to("cpu")
+        try:
+            if method == "te-search":
+                embedding, _ = search_embedding(
+                    self.policy, demonstrations, self.search, progress=True
+                )
+                state = {"embedding": embedding.numpy()}
+            else:
+                embedding, weights, _ = finetune(
+                    self.policy, demonstrations, self.finetuning, progress=True
+                )
+                state = {"embedding": embedding.numpy()}
+                state.update({WEIGHTS_PREFIX + k: v.cpu().numpy() for k, v in weights.items()})
+        finally:
+            self.policy.to(self.device)
         return state
 
     def set_adaptation(self, task: TaskInfo, state: dict[str, np.ndarray]) -> None:
-        self.adapted[task.name] = torch.from_numpy(np.asarray(state["embedding"], np.float32))
+        embedding = torch.from_numpy(np.asarray(state["embedding"], np.float32))
+        self.adapted[task.name] = embedding.to(self.device)
         weights = {
-            k[len(WEIGHTS_PREFIX) :]: torch.from_numpy(np.asarray(v))
+            k[len(WEIGHTS_PREFIX) :]: torch.from_numpy(np.asarray(v)).to(self.device)
             for k, v in state.items()
             if k.startswith(WEIGHTS_PREFIX)
         }
@@ -146,18 +158,21 @@ class AdaptersAgent(Agent):
         if self.task_embedding_mode == "random-learned":
             return table[int(rng.integers(len(table)))]
         noise = rng.standard_normal(table.shape[1]).astype(np.float32)
-        return torch.from_numpy(noise) * table.std() + table.mean()
+        return torch.from_numpy(noise).to(table.device) * table.std() + table.mean()
 
     @torch.no_grad()
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         pixels = observations["pixels"]
         batch = len(pixels)
         reps = torch.cat(self._history.update(pixels, self._represent))  # row i*batch + b
-        windows = torch.arange(FRAME_STACK)[None, :] * batch + torch.arange(batch)[:, None]
-        proprio = torch.from_numpy(np.asarray(observations["proprio"], dtype=np.float32))
+        steps = torch.arange(FRAME_STACK, device=self.device)[None, :] * batch
+        windows = steps + torch.arange(batch, device=self.device)[:, None]
+        proprio = np.asarray(observations["proprio"], dtype=np.float32)
+        proprio = torch.from_numpy(proprio).to(self.device)
         actions = self.policy.act_from_representations(reps, windows, proprio, self._embedding)
-        return actions.clamp(-1.0, 1.0).numpy()
+        return actions.clamp(-1.0, 1.0).cpu().numpy()
 
     def _represent(self, frames: np.ndarray) -> torch.Tensor:
-        images = self.policy.encoder.preprocessing(torch.from_numpy(np.ascontiguousarray(frames)))
+        frames = torch.from_numpy(np.ascontiguousarray(frames)).to(self.device)
+        images = self.policy.encoder.preprocessing(frames)
         return self.policy.represent(images, self._embedding)

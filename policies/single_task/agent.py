@@ -22,10 +22,12 @@ DEFAULT_CHECKPOINT = (
 class SingleTaskAgent(Agent):
     needs_pixels = True
 
-    def __init__(self, checkpoint: str | None = None) -> None:
+    def __init__(self, checkpoint: str | None = None, device: str = "cpu") -> None:
         self.path, self.policy, self.metadata = load_agent_checkpoint(
             checkpoint, DEFAULT_CHECKPOINT, SingleTaskPolicies
         )
+        self.device = torch.device(device)
+        self.policy.to(self.device)
         self._task: str | None = None
         self._history = FrameHistory()
 
@@ -47,9 +49,11 @@ class SingleTaskAgent(Agent):
     @torch.no_grad()
     def act(self, observations: dict[str, np.ndarray]) -> np.ndarray:
         reps = self._history.update(observations["pixels"], self._represent)
-        proprio = torch.from_numpy(np.asarray(observations["proprio"], dtype=np.float32))
+        proprio = np.asarray(observations["proprio"], dtype=np.float32)
+        proprio = torch.from_numpy(proprio).to(self.device)
         actions = self.policy.act(self._task, torch.stack(reps, dim=1), proprio)
-        return actions.clamp(-1.0, 1.0).numpy()
+        return actions.clamp(-1.0, 1.0).cpu().numpy()
 
     def _represent(self, frames: np.ndarray) -> torch.Tensor:
-        return self.policy.features(torch.from_numpy(np.ascontiguousarray(frames)))
+        frames = torch.from_numpy(np.ascontiguousarray(frames)).to(self.device)
+        return self.policy.features(frames)
