@@ -61,7 +61,9 @@ def test_training_cli_gives_row_a_its_own_defaults(tmp_path, monkeypatch):
 
     seen = {}
     monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks, observation: "data")
-    monkeypatch.setattr(train_cli, "_train", lambda agent, cfg, data, wd: seen.update(cfg=cfg))
+    monkeypatch.setattr(
+        train_cli, "_train", lambda agent, cfg, data, wd, runtime: seen.update(cfg=cfg)
+    )
     argv = ["--agent", "single-task-cls", "--tasks", "adroit-pen", "--lr", "0.01"]
     assert train_cli.main([*argv, "--workdir", str(tmp_path)]) == 0
     assert seen["cfg"] == SingleTaskTrainConfig(tasks=("adroit-pen",), lr=0.01)

@@ -7,13 +7,20 @@ command resumes its work folder; a larger ``--epochs`` extends a finished adapte
 The frozen encoder's outputs on the datasets' frames are kept in ``$CORTEXMT_HOME/features``
 for the next run on the same frames and encoder. ``--image-size``/``--render-size`` choose
 the datasets' observation scale (default 96 px, no crop): the checkpoints record it and
-validation plays at it.
+validation plays at it. ``--device cpu|cuda|cuda:N`` and ``--amp`` choose where and in which
+precision it computes (recorded in the checkpoints and the model card).
+
+``torchrun --nproc-per-node N --no-python cortexmt-train --agent adapters ...`` trains
+data-parallel: the same global ``--batch-size`` split between the N processes, the same
+computation as one process up to floating-point reduction order; rank 0 writes, logs and
+validates. A rank that fails names itself, and the others stop (``--dist-timeout``).
 """
 
 from __future__ import annotations
 
 import argparse
 import sys
+import traceback
 from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
@@ -101,15 +108,35 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="start from a checkpoint of the same preset or of that preset without middle adapters",
     )
+    parser.add_argument(
+        "--device",
+        default="cpu",
+        help="cpu (default), cuda or cuda:N; under torchrun, cuda is each process's local GPU",
+    )
+    parser.add_argument(
+        "--amp",
+        nargs="?",
+        const="bfloat16",
+        default=None,
+        choices=("bfloat16", "float16"),
+        help="mixed precision (autocast): bfloat16 when given alone; float16 (CUDA only) "
+        "with a gradient scaler",
+    )
+    parser.add_argument(
+        "--dist-timeout",
+        type=float,
+        default=None,
+        help="under torchrun: seconds a step's collective waits for the other processes "
+        "before the run stops (default 600)",
+    )
     parser.add_argument("--workdir", type=Path, default=None)
     parser.add_argument("--export", type=Path, default=None, help="copy the best checkpoint here")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from cortexmt.datasets import DatasetError, DemoWindows
-    from cortexmt.policies.encoders import CheckpointError
-    from cortexmt.policies.imitation.training import STATE_FILE, TrainingError
+    from cortexmt.policies.imitation.distributed import stop
+    from cortexmt.policies.imitation.training import STATE_FILE
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -134,21 +161,78 @@ def main(argv: Sequence[str] | None = None) -> int:
         config = _config(args.agent, tuple(s.name for s in specs), values)
     except ValueError as error:
         parser.error(str(error))
+    runtime = _runtime(parser, args)
+    try:
+        return _run(args, argv, config, observation, workdir, runtime)
+    except Exception as error:
+        if runtime.world_size == 1:
+            raise
+        return _rank_failed(runtime, error)
+    finally:
+        stop(runtime)
+
+
+def _runtime(parser: argparse.ArgumentParser, args: argparse.Namespace):
+    """The device, precision and, under torchrun, the process group this process joins;
+    a device or precision this machine lacks is a usage error."""
+    from cortexmt.policies.imitation import distributed
+
+    _, local_rank, processes = distributed.launched_processes()
+    if processes > 1 and args.agent != "adapters":
+        parser.error(f"--agent {args.agent} trains in one process: run it without torchrun")
+    if args.dist_timeout is not None and not args.dist_timeout > 0:
+        parser.error(f"--dist-timeout must be a number of seconds > 0, got {args.dist_timeout}")
+    try:
+        device = distributed.resolve_device(args.device, local_rank, processes)
+        distributed.check_amp(args.amp, device)
+    except ValueError as error:
+        parser.error(str(error))
+    return distributed.start(device, args.amp, args.dist_timeout or distributed.STEP_TIMEOUT)
+
+
+def _run(args, argv, config, observation, workdir: Path, runtime) -> int:
+    from cortexmt.datasets import DatasetError, DemoWindows
+    from cortexmt.policies.encoders import CheckpointError
+    from cortexmt.policies.imitation.training import TrainingError
+
     try:
         data = DemoWindows(config.tasks, observation)
         workdir.mkdir(parents=True, exist_ok=True)
-        command = recorded_command("cortexmt-train", argv)
-        (workdir / "command.txt").write_text(command + "\n")
-        best = _train(args.agent, config, data, workdir)
-        if args.export:
+        if runtime.is_main:
+            command = recorded_command("cortexmt-train", argv)
+            (workdir / "command.txt").write_text(command + "\n")
+        best = _train(args.agent, config, data, workdir, runtime=runtime)
+        if args.export and runtime.is_main:
             from cortexmt.policies.imitation.training import export_checkpoint
 
             card = export_checkpoint(best, args.export, workdir, _selection(args.agent))
             print(f"exported {best} -> {args.export} (model card {card})")
     except (DatasetError, TrainingError, CheckpointError) as error:
-        print(f"cortexmt-train: {error}", file=sys.stderr)
+        print(f"cortexmt-train: {runtime.label}{error}", file=sys.stderr)
         return 1
     return 0
+
+
+#: What the messages of a collective broken by another process contain (gloo, NCCL).
+_COLLECTIVE_SIGNS = ("gloo", "NCCL", "Connection closed by peer", "Timed out")
+
+
+def _rank_failed(runtime, error: Exception) -> int:
+    """One process of a data-parallel run failed: which rank and what (with the traceback
+    unless a collective broke because another rank stopped first); the exit status makes
+    torchrun stop the others."""
+    import torch
+
+    text = f"{type(error).__name__}: {error}"
+    broken = isinstance(error, torch.distributed.DistError) or any(
+        sign in text for sign in _COLLECTIVE_SIGNS
+    )
+    if broken:
+        text += " (a collective with the other processes failed: see the first rank to fail)"
+    else:
+        traceback.print_exc()
+    print(f"cortexmt-train: {runtime.label}failed: {text}", file=sys.stderr)
+    return 1
 
 
 def _config(agent: str, tasks: tuple[str, ...], values: dict):
@@ -162,15 +246,15 @@ def _config(agent: str, tasks: tuple[str, ...], values: dict):
     return cls(tasks=tasks, **{k: v for k, v in values.items() if k in known})
 
 
-def _train(agent: str, config, data, workdir: Path) -> Path:
+def _train(agent: str, config, data, workdir: Path, runtime) -> Path:
     store = cortexmt_home() / FEATURE_STORE
     if agent == "adapters":
         from cortexmt.policies.adapters.training_adapters import train_adapters
 
-        return train_adapters(config, data, workdir, feature_store=store)
+        return train_adapters(config, data, workdir, feature_store=store, runtime=runtime)
     from cortexmt.policies.single_task.training_single_task import run_single_task
 
-    return run_single_task(config, data, workdir, feature_store=store)
+    return run_single_task(config, data, workdir, feature_store=store, runtime=runtime)
 
 
 def _selection(agent: str) -> str:

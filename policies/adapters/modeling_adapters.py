@@ -179,20 +179,24 @@ class AdaptersPolicy(nn.Module):
         embedding of a sample it belongs to. With ``cache`` (the encoder's output for every
         frame of ``data``, valid while the middle adapters are the identity) nothing is
         encoded; with ``prefix`` (every frame's tokens entering block :attr:`first_adapted`)
-        only the adapted blocks run."""
+        only the adapted blocks run. The caches and ``data`` stay in host memory: a batch's
+        rows go to ``embedding``'s device (nothing moves on the CPU)."""
+        device = embedding.device
         distinct, inverse, owner = distinct_frames(data.windows[index])
-        frame_e = embedding[owner]
+        frame_e = embedding[owner.to(device)]
         rows = torch.from_numpy(distinct)
         if cache is not None:
-            out = EncoderOutput(cls=cache.cls[rows], patches=cache.patches[rows])
+            out = EncoderOutput(
+                cls=cache.cls[rows].to(device), patches=cache.patches[rows].to(device)
+            )
         elif prefix is not None:
-            out = self.encode_from_prefix(prefix[rows].float(), frame_e)
+            out = self.encode_from_prefix(prefix[rows].to(device).float(), frame_e)
         else:
-            images = self.encoder.preprocessing(torch.from_numpy(data.frames[distinct]))
-            out = self.encode(images, frame_e)
+            frames = torch.from_numpy(data.frames[distinct]).to(device)
+            out = self.encode(self.encoder.preprocessing(frames), frame_e)
         reps = self.head(out, frame_e)
-        proprio = torch.from_numpy(data.proprio[index]).float()
-        return self.act_from_representations(reps, inverse, proprio, embedding)
+        proprio = torch.from_numpy(data.proprio[index]).float().to(device)
+        return self.act_from_representations(reps, inverse.to(device), proprio, embedding)
 
     def trainable_state_dict(self) -> dict[str, torch.Tensor]:
         """Everything but the frozen encoder, which a checkpoint references by name + hash."""

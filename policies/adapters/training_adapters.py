@@ -10,13 +10,13 @@ the whole dataset and steps read them. Randomness of step ``s`` in epoch ``k`` d
 on ``(seed, k, s)``; a checkpoint (weights, optimiser, epoch) is written after every epoch,
 so a resumed run ends where an uninterrupted one would. Every ``val_every`` epochs the
 epoch's checkpoint is scored on validation seeds by the harness and the best is kept as
-``best.safetensors``.
+``best.safetensors``. Under ``torchrun`` each process trains on its share of every global
+batch (:mod:`~cortexmt.policies.imitation.distributed`) and rank 0 alone writes, logs and
+validates.
 """
 
 from __future__ import annotations
 
-import json
-import time
 from collections.abc import Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
@@ -29,6 +29,7 @@ from cortexmt.policies.adapters.configuration_adapters import AdaptersTrainConfi
 from cortexmt.policies.adapters.modeling_adapters import AdaptersPolicy
 from cortexmt.policies.encoders import EncoderOutput, make_encoder
 from cortexmt.policies.imitation.batches import ChunkSampler
+from cortexmt.policies.imitation.distributed import SINGLE_PROCESS, Runtime, StepForward
 from cortexmt.policies.imitation.features import encode_frames_once, encode_prefix_once
 from cortexmt.policies.imitation.objective import imitation_step
 from cortexmt.policies.imitation.policy_files import (
@@ -41,18 +42,17 @@ from cortexmt.policies.imitation.training import (
     STATE_FILE,
     TrainingError,
     changed_fields,
+    check_resumed_amp,
     epoch_file,
     load_optimiser,
-    plot_validation,
+    run_epochs,
     run_log,
     save_optimiser,
     saved_run,
     score_on_validation_seeds,
-    select_best,
     tasks_mean,
 )
 from cortexmt.provenance import git_commit
-from cortexmt.runfolder import peak_rss_gb
 
 
 def embedding_rows(tasks: Sequence[str]) -> np.ndarray:
@@ -90,15 +90,23 @@ class AdaptersTrainer:
         workdir: Path,
         encoder=None,
         feature_store: Path | None = None,
+        runtime: Runtime = SINGLE_PROCESS,
     ) -> None:
         """``feature_store``: a folder that keeps the frozen encoder's outputs on the
-        dataset's frames for later runs (:func:`~cortexmt.policies.imitation.features.stored`)."""
+        dataset's frames for later runs (:func:`~cortexmt.policies.imitation.features.stored`);
+        ``runtime``: device, precision and this process's share of a data-parallel run."""
         self.config, self.data, self.workdir = config, data, workdir
-        self.feature_store = feature_store
+        self.feature_store, self.runtime = feature_store, runtime
+        runtime.check_global_batch(config.batch_size)
         workdir.mkdir(parents=True, exist_ok=True)
         self.embedding_rows = embedding_rows(config.tasks)
-        self.policy = build_policy(config, encoder)
+        self.policy = build_policy(config, encoder).to(runtime.device)
+        runtime.global_batch_norm(self.policy)
         self.optimizer = torch.optim.Adam(parameter_groups(self.policy, config), lr=config.lr)
+        self.scaler = runtime.grad_scaler()
+        self._parallel: tuple[bool, torch.nn.Module] | None = None
+        #: The global batch's loss at each step of the last epoch.
+        self.step_losses: list[float] = []
         self._make_samplers()
         self.epoch = 0
         self._cache: EncoderOutput | None = None
@@ -148,9 +156,13 @@ class AdaptersTrainer:
             self._cache = None  # warm-up over: free the memory
             return None
         if self._cache is None:
-            self._cache = encode_frames_once(
-                self.policy.encoder, self.data.frames, progress=progress, store=self.feature_store
-            )
+            with self.runtime.main_first():  # the others read what rank 0 stored
+                self._cache = encode_frames_once(
+                    self.policy.encoder,
+                    self.data.frames,
+                    progress=progress,
+                    store=self.feature_store,
+                )
         return self._cache
 
     def prefix(self, progress: bool = True) -> torch.Tensor | None:
@@ -159,14 +171,15 @@ class AdaptersTrainer:
         if self.uses_cache() or self.policy.first_adapted == 0:
             return None
         if self._prefix is None:
-            self._prefix = encode_prefix_once(
-                self.policy.encoder,
-                self.data.frames,
-                self.policy.first_adapted,
-                self.config.prefix_dtype,
-                progress=progress,
-                store=self.feature_store,
-            )
+            with self.runtime.main_first():
+                self._prefix = encode_prefix_once(
+                    self.policy.encoder,
+                    self.data.frames,
+                    self.policy.first_adapted,
+                    self.config.prefix_dtype,
+                    progress=progress,
+                    store=self.feature_store,
+                )
         return self._prefix
 
     @property
@@ -180,21 +193,30 @@ class AdaptersTrainer:
         checkpoint = save_policy(
             epoch_file(self.workdir, self.epoch),
             self.policy,
-            {"epoch": self.epoch, "train": asdict(self.config), "commit": git_commit()},
+            {
+                "epoch": self.epoch,
+                "train": asdict(self.config),
+                "commit": git_commit(),
+                "runtime": self.runtime.record(),
+            },
             self.data.observation,
         )
-        save_optimiser(self.state_path(), self.optimizer, self.epoch, asdict(self.config))
+        save_optimiser(
+            self.state_path(), self.optimizer, self.epoch, asdict(self.config), self.scaler
+        )
         return checkpoint
 
     def resume_or_start(self) -> bool:
         """Continues the work folder's run (True) or starts one, from ``init_from`` when
         given (False). A resumed run never rereads ``init_from``: its own epochs replaced it,
-        and the file may be gone."""
-        if self.resume():
-            return True
-        if self.config.init_from:
+        and the file may be gone. Every rank must find the same run."""
+        resumed = self.resume()
+        if not resumed and self.config.init_from:
             self._start_from(Path(self.config.init_from))
-        return False
+        self.runtime.same_on_every_rank(
+            self.epoch, f"the epoch of the run in {self.workdir} (a folder every rank must see)"
+        )
+        return resumed
 
     def resume(self) -> bool:
         """Continues the run in ``workdir``, if any. A run may be extended (more ``epochs``);
@@ -212,13 +234,15 @@ class AdaptersTrainer:
             raise TrainingError(
                 f"{self.workdir} holds a run with other {', '.join(changed)}; use a new --workdir"
             )
-        trained = trained_observation(read_metadata(epoch_file(self.workdir, epoch)))
+        metadata = read_metadata(epoch_file(self.workdir, epoch))
+        trained = trained_observation(metadata)
         if trained != self.data.observation:
             raise TrainingError(
                 f"{self.workdir} holds a run on frames at {trained}, these datasets are at "
                 f"{self.data.observation}; use a new --workdir"
             )
-        load_optimiser(self.state_path(), self.optimizer)
+        check_resumed_amp(self.workdir, metadata, self.runtime.amp)
+        load_optimiser(self.state_path(), self.optimizer, self.scaler)
         policy, _ = load_policy(
             epoch_file(self.workdir, epoch), AdaptersPolicy, encoder=self.policy.encoder
         )
@@ -226,12 +250,29 @@ class AdaptersTrainer:
         self.epoch = epoch
         return True
 
+    def predict(self, index, cache, prefix) -> torch.Tensor:
+        """The actions of samples ``index``: a step's forward, the one DDP wraps."""
+        rows = self.embedding_rows[self.data.task_positions[index]]
+        embedding = self.policy.task_embedding(torch.from_numpy(rows).to(self.runtime.device))
+        return self.policy.act_on_samples(self.data, index, embedding, cache, prefix)
+
+    def _step_forward(self, cached: bool) -> torch.nn.Module:
+        """:meth:`predict` as a module, in DDP under several processes: one per phase, since
+        in cached epochs the middle adapters take no part (built again when warm-up ends)."""
+        if self._parallel is None or self._parallel[0] != cached:
+            self._parallel = None  # the previous phase's DDP goes first
+            unused = cached and self.policy.middle is not None
+            forward = StepForward(self.policy, self.predict)
+            self._parallel = (cached, self.runtime.data_parallel(forward, find_unused=unused))
+        return self._parallel[1]
+
     def train_epoch(self, progress: bool = True) -> float:
         from tqdm import tqdm
 
         cache = self.cache(progress)
         prefix = self.prefix(progress)
         sampler = self.samplers[cache is not None]
+        forward = self._step_forward(cache is not None)
         self.policy.train()
         if self.config.freeze_norm and cache is None:
             for module in self.policy.modules():
@@ -246,13 +287,16 @@ class AdaptersTrainer:
             disable=not progress,
         ):
             generator = np.random.default_rng([self.config.seed, self.epoch, step])
-            index = sampler.batch(self.config.batch_size, generator)
-            tasks = torch.from_numpy(self.embedding_rows[self.data.task_positions[index]])
-            embedding = self.policy.task_embedding(tasks)
-            predicted = self.policy.act_on_samples(self.data, index, embedding, cache, prefix)
-            losses.append(imitation_step(self.optimizer, predicted, self.data, index))
+            batch = sampler.batch(self.config.batch_size, generator)  # the same on every rank
+            index = self.runtime.shard(batch)
+            with self.runtime.autocast():
+                predicted = forward(index, cache, prefix)
+            losses.append(
+                imitation_step(self.optimizer, predicted, self.data, index, batch, self.scaler)
+            )
+        self.step_losses = self.runtime.mean_over_ranks(losses)
         self.epoch += 1
-        return float(np.mean(losses))
+        return float(np.mean(self.step_losses))
 
 
 def train_adapters(
@@ -262,36 +306,11 @@ def train_adapters(
     progress: bool = True,
     encoder=None,
     feature_store: Path | None = None,
+    runtime: Runtime = SINGLE_PROCESS,
 ) -> Path:
     """Trains (or resumes, or extends) the run in ``workdir``; returns ``best.safetensors``."""
-    trainer = AdaptersTrainer(config, data, workdir, encoder, feature_store)
-    log = run_log(workdir)
-    if trainer.resume_or_start():
-        print(f"resumed after epoch {trainer.epoch} from {workdir}")
-        logged = _cells(log.row(trainer.epoch) or {"epoch": trainer.epoch})
-        scored = _validate_if_due(trainer, logged)
-        if scored is not logged:
-            print(json.dumps(scored), flush=True)
-    while trainer.epoch < config.epochs:
-        start = time.perf_counter()
-        loss = trainer.train_epoch(progress)
-        trainer.save()
-        row = {
-            "epoch": trainer.epoch,
-            "loss": round(loss, 6),
-            "seconds": round(time.perf_counter() - start, 1),
-            "peak_rss_gb": peak_rss_gb(),
-        }
-        log.add(row)  # the epoch's record survives an interrupted validation
-        print(json.dumps(_validate_if_due(trainer, row)), flush=True)
-    best = select_best(workdir)
-    plot_validation(workdir, workdir / "validation.png")
-    return best
-
-
-def _cells(row: dict) -> dict:
-    """A logged row without its empty cells, its epoch as a number."""
-    return {**{k: v for k, v in row.items() if v != ""}, "epoch": int(row["epoch"])}
+    trainer = AdaptersTrainer(config, data, workdir, encoder, feature_store, runtime)
+    return run_epochs(trainer, _validate_if_due, progress)
 
 
 def _validate_if_due(trainer: AdaptersTrainer, row: dict) -> dict:

@@ -215,8 +215,14 @@ class FrozenViT(nn.Module):
     ) -> Iterator[tuple[int, EncoderOutput]]:
         """``(first row, output)`` for uint8 ``frames`` ``(N, H, W, 3)``, ``batch`` at a time,
         with a progress bar when ``desc`` is given: whole datasets are encoded once for the
-        caches of training and probes, and each caller keeps only the parts it needs."""
+        caches of training and probes, and each caller keeps only the parts it needs. The
+        frames go to the encoder's device, the outputs stay there."""
         from tqdm import tqdm
 
         for start in tqdm(range(0, len(frames), batch), desc=desc, disable=desc is None):
-            yield start, self.encode_frames(torch.from_numpy(frames[start : start + batch]))
+            chunk = torch.from_numpy(frames[start : start + batch]).to(self.device)
+            yield start, self.encode_frames(chunk)
+
+    @property
+    def device(self) -> torch.device:
+        return self.vit.patch_embed.proj.weight.device

@@ -143,7 +143,8 @@ def _prefix_of_every_frame(
     cache = torch.empty(len(frames), tokens, encoder.width, dtype=PREFIX_DTYPES[dtype])
     desc = f"caching the tokens entering block {block}" if progress else None
     for start in tqdm(range(0, len(frames), batch), desc=desc, disable=desc is None):
-        images = encoder.preprocessing(torch.from_numpy(frames[start : start + batch]))
+        chunk = torch.from_numpy(frames[start : start + batch]).to(encoder.device)
+        images = encoder.preprocessing(chunk)
         cache[start : start + len(images)] = encoder.tokens_entering(images, block)
     return cache
 

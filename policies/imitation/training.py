@@ -4,7 +4,8 @@ the harness, and choosing the epoch to ship.
 A work folder holds ``epochNNN.safetensors`` per epoch, the optimiser state
 (:data:`STATE_FILE`, safetensors, no pickle), ``log.csv`` (:data:`LOG_FIELDS`) and the
 validation results; :func:`select_best` copies the best validated epoch to
-``best.safetensors``.
+``best.safetensors``. :func:`run_epochs` is the loop of such a run; under several processes
+rank 0 alone writes, logs and validates.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import time
 from collections.abc import Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -21,7 +23,7 @@ import torch
 
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import ObservationConfig
-from cortexmt.runfolder import CsvLog, recorded_command
+from cortexmt.runfolder import CsvLog, peak_rss_gb, recorded_command
 
 #: The work folder's resume file (optimiser, epoch, configuration); its presence means a run.
 STATE_FILE = "state.safetensors"
@@ -45,9 +47,12 @@ def canonical(value) -> str:
     return json.dumps(value, sort_keys=True)
 
 
-def save_optimiser(path: Path, optimiser: torch.optim.Optimizer, epoch: int, config: dict):
+def save_optimiser(
+    path: Path, optimiser: torch.optim.Optimizer, epoch: int, config: dict, scaler=None
+):
     """The optimiser's state as safetensors (no pickle): one tensor per parameter and
-    statistic, the parameter groups, epoch and run configuration in the metadata."""
+    statistic, the parameter groups, epoch and run configuration in the metadata, and a
+    float16 run's gradient ``scaler`` (its scale goes on where it was)."""
     from safetensors.torch import save_file
 
     state = optimiser.state_dict()
@@ -61,6 +66,8 @@ def save_optimiser(path: Path, optimiser: torch.optim.Optimizer, epoch: int, con
         "epoch": str(epoch),
         "config": canonical(config),
     }
+    if scaler is not None:
+        metadata["grad_scaler"] = canonical(scaler.state_dict())
     write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata))
 
 
@@ -88,15 +95,29 @@ def saved_run(path: Path) -> tuple[int, dict]:
         return int(metadata["epoch"]), json.loads(metadata["config"])
 
 
-def load_optimiser(path: Path, optimiser: torch.optim.Optimizer) -> None:
-    """Restores :func:`save_optimiser`'s state into ``optimiser``."""
+def load_optimiser(path: Path, optimiser: torch.optim.Optimizer, scaler=None) -> None:
+    """Restores :func:`save_optimiser`'s state into ``optimiser`` (and ``scaler``)."""
     with _run_state(path) as handle:
-        groups = json.loads((handle.metadata() or {})["param_groups"])
+        metadata = handle.metadata() or {}
+        groups = json.loads(metadata["param_groups"])
+        if scaler is not None and "grad_scaler" in metadata:
+            scaler.load_state_dict(json.loads(metadata["grad_scaler"]))
         statistics: dict[int, dict[str, torch.Tensor]] = {}
         for key in list(handle.keys()):
             name, index = key.rsplit(".", 1)
             statistics.setdefault(int(index), {})[name] = handle.get_tensor(key)
     optimiser.load_state_dict({"state": statistics, "param_groups": groups})
+
+
+def check_resumed_amp(workdir: Path, metadata: dict, amp: str | None) -> None:
+    """A run continues in the precision it trained in (its last checkpoint's ``metadata``
+    records it); its device and process count may change, its numbers would not."""
+    trained = (metadata["extra"].get("runtime") or {}).get("amp")
+    if trained != amp:
+        raise TrainingError(
+            f"{workdir} holds a run trained with --amp {trained or 'off'}, not {amp or 'off'}; "
+            "resume it with the same --amp, or use a new --workdir"
+        )
 
 
 def changed_fields(config: dict, saved: dict, defaults: dict, ignore=("epochs",)) -> list[str]:
@@ -162,6 +183,48 @@ def select_best(workdir: Path) -> Path:
     return target
 
 
+def run_epochs(trainer, validate, progress: bool = True) -> Path:
+    """The epochs of a resumable run, to ``trainer.config.epochs``: resumes (or starts),
+    trains, writes each epoch's checkpoint and log row, has ``validate(trainer, row)`` score
+    an epoch when due (it returns the row, with the score when it added one; a resumed
+    epoch whose validation was cut short is scored first), then keeps the best epoch.
+    Under several processes rank 0 alone writes, logs and validates while the others wait.
+    Returns ``best.safetensors``."""
+    runtime, workdir = trainer.runtime, trainer.workdir
+    main, log = runtime.is_main, run_log(workdir)
+    if trainer.resume_or_start() and main:
+        print(f"resumed after epoch {trainer.epoch} from {workdir}")
+        logged = logged_cells(log.row(trainer.epoch) or {"epoch": trainer.epoch})
+        scored = validate(trainer, logged)
+        if scored is not logged:
+            print(json.dumps(scored), flush=True)
+    runtime.wait_for_main()
+    while trainer.epoch < trainer.config.epochs:
+        start = time.perf_counter()
+        loss = trainer.train_epoch(progress and main)
+        if main:
+            trainer.save()
+            row = {
+                "epoch": trainer.epoch,
+                "loss": round(loss, 6),
+                "seconds": round(time.perf_counter() - start, 1),
+                "peak_rss_gb": peak_rss_gb(),
+            }
+            log.add(row)  # the epoch's record survives an interrupted validation
+            print(json.dumps(validate(trainer, row)), flush=True)
+        runtime.wait_for_main()
+    if main:
+        select_best(workdir)
+        plot_validation(workdir, workdir / "validation.png")
+    runtime.wait_for_main()
+    return workdir / "best.safetensors"
+
+
+def logged_cells(row: dict) -> dict:
+    """A logged row without its empty cells, its epoch as a number."""
+    return {**{k: v for k, v in row.items() if v != ""}, "epoch": int(row["epoch"])}
+
+
 def plot_validation(workdir: Path, image: Path) -> None:
     import matplotlib
 
@@ -210,6 +273,7 @@ def export_checkpoint(best: Path, export: Path, workdir: Path, selection: str = 
         selected_epoch=metadata["extra"].get("epoch"),
         selection=selection,
         train=metadata["extra"].get("train"),
+        runtime=metadata["extra"].get("runtime"),
         trained_at_commit=metadata["extra"].get("commit"),
         training_seconds=round(sum(float(r["seconds"]) for r in rows), 1),
         epochs=rows,

@@ -2,7 +2,8 @@
 cached CLS features of its own demonstrations, then one validation of the result.
 
 Nothing is selected: the heads after the last epoch are the checkpoint, and the model card
-says so.
+says so. It runs in one process (on ``--device``, with ``--amp`` if asked): fitting small
+heads on cached features takes minutes, so data-parallel training is the adapters' alone.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import numpy as np
 import torch
 
 from cortexmt.policies.encoders import make_encoder
+from cortexmt.policies.imitation.distributed import SINGLE_PROCESS, Runtime
 from cortexmt.policies.imitation.features import encode_frames_once
 from cortexmt.policies.imitation.objective import imitation_step
 from cortexmt.policies.imitation.policy_files import save_policy
@@ -37,15 +39,21 @@ def train_single_task(
     config: SingleTaskTrainConfig,
     progress: bool = True,
     feature_store: Path | None = None,
+    runtime: Runtime = SINGLE_PROCESS,
 ) -> dict[str, float]:
     """Fits every head on its task's samples; returns each task's final training loss.
 
     ``data`` is a :class:`~cortexmt.datasets.DemoWindows` over ``policies.config.tasks``
-    (task positions are positions in that tuple).
+    (task positions are positions in that tuple); ``runtime``: device and precision (one
+    process).
     """
+    if runtime.world_size > 1:
+        raise ValueError("single-task heads train in one process")
+    policies.to(runtime.device)
     features = encode_frames_once(
         policies.encoder, data.frames, patches=False, progress=progress, store=feature_store
-    ).cls
+    ).cls.to(runtime.device)
+    scaler = runtime.grad_scaler()
     losses = {}
     for position, task in enumerate(policies.config.tasks):
         rows = np.flatnonzero(data.task_positions == position)
@@ -58,12 +66,10 @@ def train_single_task(
             for batch in np.array_split(
                 generator.permutation(rows), max(1, len(rows) // config.batch_size)
             ):
-                predicted = policies.act(
-                    task,
-                    features[data.windows[batch]],
-                    torch.from_numpy(data.proprio[batch]).float(),
-                )
-                loss = imitation_step(optimiser, predicted, data, batch)
+                proprio = torch.from_numpy(data.proprio[batch]).float().to(runtime.device)
+                with runtime.autocast():
+                    predicted = policies.act(task, features[data.windows[batch]], proprio)
+                loss = imitation_step(optimiser, predicted, data, batch, scaler=scaler)
         losses[task] = loss
         if progress:
             print(f"{task}: final batch loss {losses[task]:.4f}", flush=True)
@@ -82,13 +88,14 @@ def run_single_task(
     progress: bool = True,
     encoder=None,
     feature_store: Path | None = None,
+    runtime: Runtime = SINGLE_PROCESS,
 ) -> Path:
     """Trains the heads, saves them as ``best.safetensors`` (the only candidate), scores
     them on validation seeds and logs the run; returns the checkpoint."""
     workdir.mkdir(parents=True, exist_ok=True)
     policies = build_single_task(config.tasks, encoder or make_encoder(config.encoder))
     start = time.perf_counter()
-    losses = train_single_task(policies, data, config, progress, feature_store)
+    losses = train_single_task(policies, data, config, progress, feature_store, runtime)
     path = save_policy(
         workdir / "best.safetensors",
         policies.eval(),
@@ -97,6 +104,7 @@ def run_single_task(
             "train": asdict(config),
             "commit": git_commit(),
             "final_losses": losses,
+            "runtime": runtime.record(),
         },
         data.observation,
     )
