@@ -125,7 +125,17 @@ def metadata(path: Path) -> dict:
         return handle.metadata()
 
 
-def test_two_processes_train_validate_and_resume_as_one(tmp_path, monkeypatch):
+@pytest.fixture
+def one_thread():
+    """The one-process run at the ranks' thread count (their OMP_NUM_THREADS=1): sums over
+    2 threads round differently (6e-5 in the losses was seen when the suite ran unset)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_two_processes_train_validate_and_resume_as_one(tmp_path, monkeypatch, one_thread):
     from cortexmt.cli.train import main
 
     monkeypatch.setenv("CORTEXMT_HOME", str(tmp_path / "home"))
