@@ -423,13 +423,12 @@ def _is_own_adaptation_folder(path: Path) -> bool:
     """The harness's few-shot adaptations (``<run>.json.adapted/``, git-ignored) beside the
     results file they belong to: part of that run, not a submission of their own. Without
     the results file next to it, such a folder is refused like any other."""
-    if not _is_folder(path) or path.parent.parent.name != "submissions":
-        return False
     results = path.with_name(path.name.removesuffix(".adapted"))
     return (
-        path.name.endswith(".adapted")
-        and adaptation_dir(results) == path
-        and (results.is_file() and not results.is_symlink())
+        _is_folder(path)
+        and adaptation_dir(results) == path  # the name is <results>.adapted
+        and results.is_file()
+        and not results.is_symlink()
     )
 
 
