@@ -507,6 +507,42 @@ def _plus_minus(mean: float, error: float | None) -> str:
     return _cell(mean) + _spread(error)
 
 
+def paired_difference(
+    a: Submission,
+    b: Submission,
+    names: Iterable[str],
+    weight: float = 1.0,
+    shared_seeds: bool = False,
+) -> tuple[float, float | None]:
+    """The mean over ``names`` of A - ``weight`` x B and its paired standard error: episode
+    by episode on the same seeds, whose shared difficulty cancels. Refuses runs whose
+    episodes of a task were played on other seeds, or with ``shared_seeds`` pairs the
+    episodes of the seeds both played (runs of 30 and 100 test episodes share 30)."""
+    names = list(names)
+    if not shared_seeds:
+        _check_same_seeds(a, b, names)
+    differences = {}
+    for name in names:
+        by_seed = [
+            {e["seed"]: e["score"] for e in s.data["tasks"][name]["episodes"]} for s in (a, b)
+        ]
+        seeds = [seed for seed in by_seed[0] if seed in by_seed[1]]
+        if not seeds:
+            raise SubmissionError(f"{name}: {a.path} and {b.path} played no seed in common")
+        differences[name] = [by_seed[0][k] - weight * by_seed[1][k] for k in seeds]
+    return mean_and_standard_error(differences)
+
+
+def _check_same_seeds(a: Submission, b: Submission, names: Iterable[str]) -> None:
+    for name in names:
+        seeds = [[e["seed"] for e in s.data["tasks"][name]["episodes"]] for s in (a, b)]
+        if seeds[0] != seeds[1]:
+            raise SubmissionError(
+                f"{name}: {a.path} ran seeds {seeds[0]}, {b.path} ran {seeds[1]}; "
+                "a paired comparison needs the same seeds"
+            )
+
+
 def compare(a: Submission, b: Submission) -> str:
     """A markdown table of two runs and their difference A - B with its paired standard
     error, over the aggregates whose tasks both ran on the same seeds and at the same
@@ -518,13 +554,7 @@ def compare(a: Submission, b: Submission) -> str:
             "observation scales (image size, render size) are not compared"
         )
     shared = set(a.data["tasks"]) & set(b.data["tasks"])
-    for name in sorted(shared):
-        seeds = [[e["seed"] for e in s.data["tasks"][name]["episodes"]] for s in (a, b)]
-        if seeds[0] != seeds[1]:
-            raise SubmissionError(
-                f"{name}: {a.path} ran seeds {seeds[0]}, {b.path} ran {seeds[1]}; "
-                "a paired comparison needs the same seeds"
-            )
+    _check_same_seeds(a, b, sorted(shared))
     groups = _comparison_groups(shared)
     if not groups:
         raise SubmissionError(f"{a.path} and {b.path} share no complete set of tasks")
@@ -536,11 +566,8 @@ def compare(a: Submission, b: Submission) -> str:
         "|---|---|---|---|",
     ]
     for title, names in groups:
-        scores_a, scores_b = _episode_scores(a, names), _episode_scores(b, names)
-        difference = {n: np.subtract(scores_a[n], scores_b[n]) for n in names}
         cells = [
-            _plus_minus(*mean_and_standard_error(scores))
-            for scores in (scores_a, scores_b, difference)
-        ]
+            _plus_minus(*mean_and_standard_error(_episode_scores(s, names))) for s in (a, b)
+        ] + [_plus_minus(*paired_difference(a, b, names))]
         lines.append(f"| {title} | {' | '.join(cells)} |")
     return "\n".join(lines)

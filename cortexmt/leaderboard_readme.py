@@ -5,7 +5,6 @@ with the charts (``cortexmt-leaderboard render``)."""
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +23,8 @@ from cortexmt.leaderboard import (
     check_all_submissions,
     observation_of,
 )
+from cortexmt.leaderboard_paper import paper_tables, render_block
+from cortexmt.leaderboard_recipes import seed_groups, training_seed
 from cortexmt.metrics import (
     BOOTSTRAP_REPS,
     BOOTSTRAP_SEED,
@@ -133,48 +134,6 @@ def _run_link(s: Submission) -> str:
     return f"[{cell_text(s.run)}](submissions/{s.data['agent']}/{s.path.name})"
 
 
-#: Fields of a training run's configuration that differ between the runs of one recipe:
-#: the seed, and the checkpoint a run started from (each seed's own warm-up).
-PER_SEED_FIELDS = ("seed", "init_from")
-
-
-def recipe(s: Submission) -> str | None:
-    """What a run shares with the other training seeds of its recipe: agent, evaluation
-    (split, episodes, options, adaptation) and the agent's and training run's configuration
-    without :data:`PER_SEED_FIELDS`. ``None`` for a run whose agent records no training."""
-    config = dict(s.data["config"])
-    training = config.pop("training", None)
-    if not training or "seed" not in training.get("train", {}):
-        return None
-    config.pop("checkpoint", None)
-    adaptation = s.data.get("adaptation") or {}
-    shared = {
-        "agent": s.data["agent"],
-        "evaluation": [
-            s.data[k]
-            for k in ("split", "first_seed", "episodes_per_task", "image_size", "render_size")
-        ],
-        "options": s.data.get("agent_options") or {},
-        "adaptation": [adaptation.get("method"), adaptation.get("demos")],
-        "config": config,
-        "train": {k: v for k, v in training["train"].items() if k not in PER_SEED_FIELDS},
-    }
-    return json.dumps(shared, sort_keys=True)
-
-
-def seed_groups(rows: Iterable[Submission]) -> list[list[Submission]]:
-    """Runs of one recipe on two or more training seeds (one run per seed: the first in
-    ``rows``' order), by seed, groups in the order of their first run: the rows the paper
-    prints as mean ± std over training runs."""
-    groups: dict[str, dict[int, Submission]] = {}
-    for s in rows:
-        key = recipe(s)
-        if key is not None:
-            seed = s.data["config"]["training"]["train"]["seed"]
-            groups.setdefault(key, {}).setdefault(seed, s)
-    return [[runs[seed] for seed in sorted(runs)] for runs in groups.values() if len(runs) >= 2]
-
-
 def _recipe_label(s: Submission) -> str:
     """The agent with its training preset (where it has one) and few-shot adaptation."""
     preset = s.data["config"]["training"]["train"].get("preset")
@@ -193,7 +152,7 @@ def _seed_group_lines(groups: list[list[Submission]], key: str) -> list[str]:
     for runs in groups:
         first = runs[0]
         scores = [r.data["aggregates"][key] for r in runs]
-        seeds = ", ".join(str(r.data["config"]["training"]["train"]["seed"]) for r in runs)
+        seeds = ", ".join(str(training_seed(r)) for r in runs)
         lines.append(
             f"| {cell_text(_recipe_label(first))} | {first.data['split']} | "
             f"{first.data['episodes_per_task']} | {seeds} | "
@@ -328,6 +287,7 @@ def render_readme(entries: Iterable[Submission]) -> str:
         for key, groups in grouped:
             if groups:
                 lines += _seed_group_lines(groups, key) + [""]
+    lines += ["", "## Beside the paper", "", *paper_tables(entries)]
     if known or few_shot:
         lines += [
             "",
@@ -439,15 +399,21 @@ def _has_sweep(entries: Iterable[Submission]) -> bool:
 
 
 def render(root: Path, check: bool = False) -> bool:
-    """Regenerates ``README.md`` and the charts; with ``check``, only says if README is stale."""
+    """Regenerates ``README.md`` and the charts, and the tables beside the paper in the
+    project README next to ``root`` (where it holds their markers); with ``check``, only
+    says whether both are what render would write."""
     entries = check_all_submissions(root)
-    text = render_readme(entries)
-    readme = root / "README.md"
+    texts = {root / "README.md": render_readme(entries)}
+    project_readme = root.parent / "README.md"
+    if project_readme.is_file():
+        current = project_readme.read_text()
+        texts[project_readme] = render_block(current, entries)
     if check:
-        return readme.exists() and readme.read_text() == text
+        return all(path.exists() and path.read_text() == text for path, text in texts.items())
     from cortexmt.atomic import write_atomically
 
-    write_atomically(readme, lambda temporary: Path(temporary).write_text(text))
+    for path, text in texts.items():
+        write_atomically(path, lambda temporary, text=text: Path(temporary).write_text(text))
     from cortexmt.leaderboard_charts import (
         render_chart,
         render_demos_chart,

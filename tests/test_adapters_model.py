@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
 from cortexmt.policies.adapters.configuration_adapters import (
+    ADAPTED_BLOCK_COUNTS,
     PAPER_SCALE,
     PRESETS,
     AdaptersConfig,
@@ -38,6 +41,16 @@ def test_every_preset_maps_a_batch_to_30_actions(name, encoder):
     frames, proprio = batch()
     actions = model(frames, proprio, model.task_embedding(torch.tensor([0, 1, 2, 11])))
     assert actions.shape == (4, 30) and torch.isfinite(actions).all()
+
+
+@pytest.mark.parametrize("k", ADAPTED_BLOCK_COUNTS)
+def test_every_preset_with_middle_adapters_has_last_k_variants_and_no_other_does(k):
+    for name in [n for n in PRESETS if not n.rsplit("-", 1)[-1].startswith("last")]:
+        base = preset(name)
+        if base.middle == "none":
+            assert f"{name}-last{k}" not in PRESETS
+        else:
+            assert preset(f"{name}-last{k}") == dataclasses.replace(base, adapted_blocks=k)
 
 
 def outputs_with_two_embeddings(model):

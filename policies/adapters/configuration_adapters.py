@@ -84,7 +84,7 @@ class AdaptersConfig:
         return cls(**values)
 
 
-PRESETS: dict[str, dict[str, Any]] = {
+_PAPER_PRESETS: dict[str, dict[str, Any]] = {
     "no-adapters": {"middle": "none", "top": "none"},  # row (b)
     "nc-middle": {"middle": "nc", "top": "none"},  # row (c)
     "c-middle": {"middle": "c", "top": "none"},  # row (d)
@@ -93,10 +93,18 @@ PRESETS: dict[str, dict[str, Any]] = {
     "policy-without-e": {"condition_policy": False},  # appendix: policy blind to e
     "cls": {"representation": "cls"},  # appendix: CLS token instead of aggregation
     "c-top-only": {"middle": "none", "top": "c"},  # appendix: top adapter alone
-    # Rows (f) and (d) with middle adapters in the last k blocks only (the first 12 - k are
-    # cached); (d) at k is what (f) at k is measured against to see the top adapter's share.
-    **{f"c-middle-c-top-last{k}": {"adapted_blocks": k} for k in (2, 4, 8)},
-    **{f"c-middle-last{k}": {"middle": "c", "top": "none", "adapted_blocks": k} for k in (2, 4, 8)},
+}
+#: Middle adapters in the last k blocks only: the first 12 - k blocks are cached, which is
+#: what makes the rows with middle adapters trainable on two cores (``-last4``: cpu scale).
+ADAPTED_BLOCK_COUNTS = (2, 4, 8)
+PRESETS: dict[str, dict[str, Any]] = {
+    **_PAPER_PRESETS,
+    **{
+        f"{name}-last{k}": {**values, "adapted_blocks": k}
+        for name, values in _PAPER_PRESETS.items()
+        if values.get("middle", AdaptersConfig.middle) != "none"
+        for k in ADAPTED_BLOCK_COUNTS
+    },
 }
 #: The paper's scale: VC-1 ViT-B/16 at 224 px and 1024-d task embeddings.
 PAPER_SCALE = {"encoder": "vc1-vitb", "embedding_dim": 1024}

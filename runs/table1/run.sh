@@ -1,0 +1,107 @@
+#!/usr/bin/env bash
+# Runs the jobs of runs/table1/plan.tsv that are not done yet, in the plan's order: a job is
+# done when the path in its "creates" column exists, and may start once every path in its
+# "needs" column exists. Rerun it to go on after an interruption: training runs resume from
+# their last epoch, evaluations from their journal. Two instances may run at once (the
+# machine's two heavy jobs): each takes a job under a lock, so none is run twice.
+#
+#   runs/table1/run.sh            run jobs until none is left that can start
+#   runs/table1/run.sh --status   say which jobs are done, running, ready or waiting
+#
+# Run it from the root of a detached worktree of the commit the results are to record, with
+# that worktree's venv on PATH. $CORTEXMT_HOME (default ~/.cache/cortexmt) holds datasets,
+# training runs, the locks and each job's log. A finished training run's record (command,
+# log.csv, validation files, checkpoint hashes) is copied to runs/table1/<job>/, never over
+# an earlier one; results files are written under leaderboard/submissions/ by the job itself.
+set -uo pipefail
+
+PLAN="${TABLE1_PLAN:-$(dirname "$0")/plan.tsv}"  # another plan: for the runner's own tests
+H="${CORTEXMT_HOME:-$HOME/.cache/cortexmt}"
+export CORTEXMT_HOME="$H" MUJOCO_GL="${MUJOCO_GL:-osmesa}" PYOPENGL_PLATFORM="${PYOPENGL_PLATFORM:-osmesa}"
+LOCKS="$H/table1/locks"
+LOGS="$H/table1/logs"
+mkdir -p "$LOCKS" "$LOGS"
+
+expand() { printf '%s' "${1//\$H/$H}"; }
+
+all_exist() {  # all_exist "PATH PATH ..." (- for none)
+    local path
+    [ "$1" = "-" ] && return 0
+    for path in $(expand "$1"); do [ -e "$path" ] || return 1; done
+}
+
+lock_held() {  # a lock whose process still runs
+    local pid
+    pid="$(cat "$LOCKS/$1/pid" 2>/dev/null)" || return 1
+    kill -0 "$pid" 2>/dev/null
+}
+
+take_lock() {
+    if ! mkdir "$LOCKS/$1" 2>/dev/null; then
+        lock_held "$1" && return 1
+        rm -rf "$LOCKS/$1"  # left by a run that died
+        mkdir "$LOCKS/$1" 2>/dev/null || return 1
+    fi
+    echo $$ > "$LOCKS/$1/pid"
+}
+
+record_training() {  # record_training NAME COMMAND: a finished run's record in runs/table1/NAME
+    local name="$1" command="$2" workdir
+    workdir="$(expand "$(sed -n 's/.*--workdir \([^ ]*\).*/\1/p' <<< "$command")")"
+    [ -n "$workdir" ] && [ -d "$workdir" ] || return 0
+    local into
+    into="$(dirname "$PLAN")/$name"
+    mkdir -p "$into"
+    local portable='~/.cache/cortexmt'  # as the other run records write $CORTEXMT_HOME
+    [ -e "$into/command.txt" ] || printf '%s\n' "${command//\$H/$portable}" > "$into/command.txt"
+    cp -n "$workdir"/log.csv "$workdir"/val-*.json "$into"/ 2>/dev/null
+    [ -e "$into/checkpoints.sha256.json" ] || python3 - "$workdir" "$into/checkpoints.sha256.json" <<'PY'
+import hashlib, json, sys
+from pathlib import Path
+files = sorted(Path(sys.argv[1]).glob("*.safetensors"))
+hashes = {f.name: hashlib.sha256(f.read_bytes()).hexdigest() for f in files}
+Path(sys.argv[2]).write_text(json.dumps(hashes, indent=1) + "\n")
+PY
+}
+
+status() {
+    local name needs creates command
+    while IFS=$'\t' read -r name needs creates command; do
+        [[ "$name" == \#* ]] && continue
+        if all_exist "$creates"; then echo "done     $name"
+        elif lock_held "$name"; then echo "running  $name"
+        elif all_exist "$needs"; then echo "ready    $name"
+        else echo "waiting  $name (needs $needs)"
+        fi
+    done < "$PLAN"
+}
+
+next_job() {  # the first ready job this process could lock, as "name<TAB>command"
+    local name needs creates command
+    while IFS=$'\t' read -r name needs creates command; do
+        [[ "$name" == \#* ]] && continue
+        all_exist "$creates" && continue
+        all_exist "$needs" || continue
+        take_lock "$name" || continue
+        printf '%s\t%s\n' "$name" "$command"
+        return 0
+    done < "$PLAN"
+    return 1
+}
+
+if [ "${1:-}" = "--status" ]; then status; exit 0; fi
+
+while job="$(next_job)"; do
+    name="${job%%$'\t'*}"
+    command="$(expand "${job#*$'\t'}")"
+    echo "$(date -u +%FT%TZ) start $name: $command"
+    start=$(date +%s)
+    bash -c "$command" >> "$LOGS/$name.log" 2>&1
+    rc=$?
+    echo "$(date -u +%FT%TZ) end $name: exit $rc after $(( $(date +%s) - start )) s (log: $LOGS/$name.log)"
+    [ $rc -eq 0 ] && [[ "$command" == cortexmt-train* ]] && record_training "$name" "${job#*$'\t'}"
+    rm -rf "$LOCKS/$name"
+    [ $rc -eq 0 ] || { echo "stopping: $name failed"; exit $rc; }
+done
+echo "$(date -u +%FT%TZ) no job left that can start"
+status | grep -v '^done' || true

@@ -1,0 +1,150 @@
+"""The Table 1 run plan (``runs/table1/plan.tsv``) and its runner: every planned command is
+one the CLIs accept, every job's needs are made by an earlier job (or are committed), and
+the runner runs each job once, in dependency order, from two processes at once."""
+
+from __future__ import annotations
+
+import os
+import shlex
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from cortexmt.cli import eval as eval_cli
+from cortexmt.cli import train as train_cli
+from cortexmt.paper import table1_row
+
+ROOT = Path(__file__).parents[1]
+PLAN = ROOT / "runs" / "table1" / "plan.tsv"
+RUNNER = ROOT / "runs" / "table1" / "run.sh"
+
+
+def jobs(path=PLAN):
+    rows = [line.split("\t") for line in path.read_text().splitlines() if not line.startswith("#")]
+    assert all(len(row) == 4 for row in rows), [row for row in rows if len(row) != 4]
+    return rows
+
+
+def arguments(command, home="/h"):
+    """The arguments of a planned command's CLI call (the collections' shell glue left out)."""
+    words = shlex.split(command.split(" && ")[0].replace("$H", home))
+    return words[0], words[1:]
+
+
+def test_job_names_are_unique_and_every_need_is_made_earlier_or_committed():
+    made, names = set(), []
+    for name, needs, creates, _ in jobs():
+        names.append(name)
+        for need in [] if needs == "-" else needs.split():
+            assert need in made or (ROOT / need).exists(), f"{name} needs {need}, made by no job"
+        made.add(creates)
+    assert len(names) == len(set(names))
+
+
+@pytest.mark.parametrize("name, command", [(row[0], row[3]) for row in jobs()])
+def test_every_planned_command_is_accepted_by_its_cli(name, command):
+    program, argv = arguments(command)
+    if program == "cortexmt-train":
+        args = train_cli.build_parser().parse_args(argv)
+        own = train_cli.ADAPTERS_ONLY if args.agent == "adapters" else {}
+        if args.agent != "adapters":
+            assert all(getattr(args, n) is None for n in train_cli.ADAPTERS_ONLY.values()), name
+        names = (own | train_cli.SHARED).values()
+        values = {n: getattr(args, n) for n in names if getattr(args, n) is not None}
+        train_cli._config(args.agent, ("adroit-pen",), values)  # presets and numbers checked
+    elif program == "cortexmt-eval":
+        parser = eval_cli._parser()
+        config, out = eval_cli._config(parser, parser.parse_args(argv), argv)
+        assert out.startswith(f"leaderboard/submissions/{config.agent}/")
+        assert config.split == "test" and config.episodes >= 20
+    else:
+        assert program == "cortexmt-collect", name
+
+
+def test_the_known_task_test_runs_cover_every_row_of_table_1():
+    """The rows each planned test run will stand for, read as the leaderboard will read its
+    results: the preset from the training command its checkpoint comes from."""
+    presets = {}
+    for _, _, creates, command in jobs():
+        program, argv = arguments(command)
+        if program == "cortexmt-train":
+            args = train_cli.build_parser().parse_args(argv)
+            presets[creates.replace("$H", "/h")] = (args.agent, args.preset)
+    presets |= {
+        "policies/weights/adapters-cpu.safetensors": ("adapters", "c-middle-c-top-last4"),
+        "policies/weights/adapters-no-adapters-cpu.safetensors": ("adapters", "no-adapters"),
+    }
+    rows = []
+    for _, _, _, command in jobs():
+        program, argv = arguments(command)
+        if program != "cortexmt-eval" or "--fewshot-demos" in argv:
+            continue
+        args = eval_cli._parser().parse_args(argv)
+        agent, preset = presets.get(args.checkpoint, (args.agent, None))
+        options = dict(option.split("=", 1) for option in args.agent_option or [])
+        data = {
+            "agent": agent,
+            "agent_options": options,
+            "config": {"training": {"train": {"preset": preset}}},
+        }
+        rows.append(table1_row(data))
+    counts = {row: rows.count(row) for row in set(rows)}
+    assert counts == {"a": 3, "b": 3, "c": 1, "d": 3, "e": 1, "f": 3, "g": 3, "h": 3, None: 3}
+
+
+def run(plan, home, *extra):
+    env = {**os.environ, "TABLE1_PLAN": str(plan), "CORTEXMT_HOME": str(home)}
+    return subprocess.Popen(
+        ["bash", str(RUNNER), *extra],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def write_plan(path, rows):
+    path.write_text(
+        "# name\tneeds\tcreates\tcommand\n" + "".join("\t".join(r) + "\n" for r in rows)
+    )
+
+
+def test_two_runners_run_each_job_once_in_dependency_order(tmp_path):
+    home, plan = tmp_path / "home", tmp_path / "plan.tsv"
+    ran = tmp_path / "ran.txt"
+    write_plan(
+        plan,
+        [
+            ("slow", "-", "$H/slow", f"sleep 1; echo slow >> {ran}; touch $H/slow"),
+            ("after-slow", "$H/slow", "$H/after", f"echo after-slow >> {ran}; touch $H/after"),
+            ("other", "-", "$H/other", f"echo other >> {ran}; touch $H/other"),
+        ],
+    )
+    runners = [run(plan, home) for _ in range(2)]
+    outputs = [r.communicate(timeout=60)[0] for r in runners]
+    assert [r.returncode for r in runners] == [0, 0], outputs
+    order = ran.read_text().split()
+    assert sorted(order) == ["after-slow", "other", "slow"]  # each once, by two processes
+    assert order.index("slow") < order.index("after-slow")
+    status = run(plan, home, "--status").communicate(timeout=30)[0].split("\n")
+    assert [line.split()[0] for line in status if line] == ["done"] * 3
+
+
+def test_a_failed_job_stops_the_runner_and_a_dead_runners_lock_is_taken_over(tmp_path):
+    home, plan = tmp_path / "home", tmp_path / "plan.tsv"
+    write_plan(
+        plan,
+        [
+            ("stale", "-", "$H/stale", "touch $H/stale"),
+            ("fails", "-", "$H/never", "exit 3"),
+            ("later", "-", "$H/later", "touch $H/later"),
+        ],
+    )
+    lock = home / "table1" / "locks" / "stale"
+    lock.mkdir(parents=True)
+    (lock / "pid").write_text("999999999\n")  # no such process: a runner that died
+    runner = run(plan, home)
+    output = runner.communicate(timeout=60)[0]
+    assert runner.returncode == 3 and "stopping: fails failed" in output
+    assert (home / "stale").exists() and not (home / "later").exists()
