@@ -23,6 +23,7 @@ from cortexmt.paper import (
     FEW_SHOT,
     FEW_SHOT_DEMOS,
     FEW_SHOT_EPISODES,
+    FEW_SHOT_METHODS,
     TABLE1,
     TABLE1_EPISODES,
     TE_SEARCH_PER_TASK,
@@ -153,9 +154,9 @@ def _few_shot_lines(groups: dict[tuple[str, int], list[list[Submission]]], link:
         "runs (training seed, few-shot mean) | recipe |",
         "|---|---|---|---|---|---|",
     ]
-    for method, demos in sorted({*groups, *((method, FEW_SHOT_DEMOS) for method in FEW_SHOT)}):
-        mean, std = FEW_SHOT[method] if demos == FEW_SHOT_DEMOS else (None, None)
-        paper = "—" if mean is None else f"{mean:.0f} ± {std:.0f}"
+    for method, demos in sorted({*groups, *FEW_SHOT}):
+        mean, std = FEW_SHOT.get((method, demos), (None, None))
+        paper = "—" if mean is None else f"{mean:g}" + ("" if std is None else f" ± {std:g}")
         lead = f"{method} | {demos} | {paper}"
         lines += _group_lines(lead, groups.get((method, demos), []), "few_shot_mean", link)
     return lines
@@ -164,7 +165,7 @@ def _few_shot_lines(groups: dict[tuple[str, int], list[list[Submission]]], link:
 def _ratio_lines(few_shot: dict[tuple[str, int], list[list[Submission]]]) -> list[str]:
     """te-search's share of finetune, the ratio of their means over the seeds run for both."""
     te_search, finetune = (
-        _main_group(few_shot.get((method, FEW_SHOT_DEMOS), [])) for method in FEW_SHOT
+        _main_group(few_shot.get((method, FEW_SHOT_DEMOS), [])) for method in FEW_SHOT_METHODS
     )
     if not te_search or not finetune:
         return []
@@ -175,7 +176,7 @@ def _ratio_lines(few_shot: dict[tuple[str, int], list[list[Submission]]]) -> lis
     ]
     if means[1] == 0:
         return []
-    paper = FEW_SHOT["te-search"][0] / FEW_SHOT["finetune"][0]
+    paper = FEW_SHOT["te-search", FEW_SHOT_DEMOS][0] / FEW_SHOT["finetune", FEW_SHOT_DEMOS][0]
     return [
         f"te-search / finetune from {FEW_SHOT_DEMOS} demos: {100 * means[0] / means[1]:.0f} % "
         f"(mean over training seeds {', '.join(map(str, sorted(seeds)))}; paper "

@@ -48,8 +48,15 @@ PRESET_ROWS = {
 EMBEDDING_ROWS = {"random": "g", "random-learned": "h"}
 _LAST_K = re.compile(r"-last\d+$")
 
-#: Few-shot adaptation from 5 demos, mean ± std over the paper's training runs.
-FEW_SHOT = {"te-search": (33.0, 2.0), "finetune": (44.0, 3.0)}
+#: Few-shot means over the 15 unseen tasks by (method, demos): mean and std over the
+#: paper's training runs (``None``: the paper gives no std).
+FEW_SHOT = {
+    ("te-search", 5): (33.0, 2.0),
+    ("finetune", 5): (44.0, 3.0),
+    ("te-search", 1): (23.8, None),
+}
+FEW_SHOT_METHODS = ("te-search", "finetune")
+#: The demos count of the paper's few-shot table and of its claims.
 FEW_SHOT_DEMOS = 5
 #: te-search from 5 demos, by unseen task.
 TE_SEARCH_PER_TASK = {
@@ -110,4 +117,4 @@ def few_shot_method(data: dict[str, Any]) -> str | None:
     preset = preset_of(data)
     if not preset or PRESET_ROWS.get(_LAST_K.sub("", preset)) != "f":
         return None
-    return adaptation["method"] if adaptation["method"] in FEW_SHOT else None
+    return adaptation["method"] if adaptation["method"] in FEW_SHOT_METHODS else None
