@@ -490,14 +490,16 @@ def torch_threads(threads: int | None):
 
 
 def replay_batches(
-    config: EvalConfig, batches, agent: Agent, adaptations: dict[str, str]
+    config: EvalConfig, batches, agent: Agent, adaptations: dict[str, str], workers: int = 1
 ) -> Iterator[tuple[str, tuple[int, ...], list[dict]]]:
-    """Plays some of ``config``'s batches again in this process with ``agent`` (loaded from
-    ``config``), as the run played them: the same lockstep batches, ``config.threads``
-    torch threads, each task's adaptation file. ``cortexmt.verify`` checks results with it."""
-    _AGENTS.clear()
-    _AGENTS[(config.agent, config.checkpoint, config.agent_options, config.device)] = agent
-    here = replace(config, workers=1, backend="local", address=None)
+    """Plays some of ``config``'s batches again as the run played them: the same lockstep
+    batches, ``config.threads`` torch threads, each task's adaptation file; in this process
+    with ``agent`` (loaded from ``config``), or in ``workers`` local processes that load it
+    from ``config`` themselves. ``cortexmt.verify`` checks results with it."""
+    if workers == 1:
+        _AGENTS.clear()
+        _AGENTS[(config.agent, config.checkpoint, config.agent_options, config.device)] = agent
+    here = replace(config, workers=workers, backend="local", address=None)
     yield from _run_batches(here, batches, adaptations)
 
 

@@ -404,12 +404,14 @@ def verify(
     seed: int | None = None,
     checkpoint: Path | None = None,
     say: Callable[[str], None] = lambda line: print(line, file=sys.stderr),
+    workers: int = 1,
 ) -> Verification:
     """Replays ``per_task`` episodes of each task of the results file at ``path`` (with the
     rest of their batches) and compares them with the file; raises :class:`VerifyError`
     where the replay cannot be the run's (weights, simulators, an unknown batch size).
     ``checkpoint``: the recorded weights found elsewhere (a file since replaced at the
-    recorded path, say), held to the same hash."""
+    recorded path, say), held to the same hash. ``workers``: processes replaying batches at
+    once, each loading the weights checked here and playing at the run's threads."""
     if per_task < 1:
         raise ValueError(f"episodes per task must be >= 1, got {per_task}")
     seed = random.SystemRandom().randrange(2**32) if seed is None else seed
@@ -427,7 +429,7 @@ def verify(
     with tempfile.TemporaryDirectory(prefix="cortexmt-verify-") as scratch:
         adaptations = adaptation_files(data, agent, config, Path(scratch), result, say)
         playable = [b for b in batches if b[0] not in result.adaptation_mismatches]
-        replayed = _replay(config, playable, agent, adaptations, say)
+        replayed = _replay(config, playable, agent, adaptations, say, workers)
     recorded = {t: {e["seed"]: e for e in entry["episodes"]} for t, entry in data["tasks"].items()}
     for task, batch in batches:
         for s in batch:
@@ -443,10 +445,10 @@ def _elsewhere(config: EvalConfig, data: dict[str, Any], checkpoint: Path) -> Ev
     return dataclasses.replace(config, checkpoint=str(checkpoint))
 
 
-def _replay(config, batches, agent, adaptations, say) -> dict[tuple[str, int], dict]:
+def _replay(config, batches, agent, adaptations, say, workers) -> dict[tuple[str, int], dict]:
     episodes = {}
     try:
-        for task, seeds, played in replay_batches(config, batches, agent, adaptations):
+        for task, seeds, played in replay_batches(config, batches, agent, adaptations, workers):
             say(f"verify: replayed {task} seeds {seeds[0]}..{seeds[-1]}")
             episodes.update({(task, e["seed"]): e for e in played})
     except EvaluationError as error:

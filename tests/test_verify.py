@@ -180,6 +180,17 @@ def test_one_episode_of_a_small_submission_verifies(tmp_path, capsys):
     assert "episodes chosen per task: 1 (--seed 7)" in out
 
 
+def test_batches_replayed_by_two_workers_are_the_same_episodes(tmp_path, capsys):
+    path = run(tmp_path, episodes=4, batch_size=1)
+    alone = verify(capsys, path, "--episodes", "4", "--seed", "0")
+    shared = verify(capsys, path, "--episodes", "4", "--seed", "0", "--workers", "2")
+    assert alone[0] == shared[0] == 0 and alone[1] == shared[1]
+    assert "all equal: 4 of 4 replayed episodes equal" in shared[1]
+    with pytest.raises(SystemExit):
+        main(["verify", str(path), "--workers", "0"])
+    assert "--workers must be >= 1, got 0" in capsys.readouterr().err
+
+
 def test_a_seed_chooses_the_same_episodes_and_none_draws_one(tmp_path, capsys):
     path = run(tmp_path, episodes=4, batch_size=1)
     chosen = [verify(capsys, path, "--episodes", "2", "--seed", "3")[1] for _ in range(2)]

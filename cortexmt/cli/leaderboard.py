@@ -67,13 +67,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=None,
         help="with verify: the recorded weights at another path (held to the recorded hash)",
     )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=1,
+        help="with verify: processes replaying batches at once (default 1), each at the "
+        "run's recorded threads, so the episodes are the same however many",
+    )
     args = parser.parse_intermixed_args(argv)  # options before or after the runs
     if len(args.runs) != RUNS[args.command]:
         parser.error(
             f"{args.command} takes {RUNS[args.command]} results files, got {len(args.runs)}"
         )
-    if args.episodes < 1:
-        parser.error(f"--episodes must be >= 1, got {args.episodes}")
+    for option in ("episodes", "workers"):
+        if getattr(args, option) < 1:
+            parser.error(f"--{option} must be >= 1, got {getattr(args, option)}")
     try:
         root = find_root(args.root)
         if args.command == "verify":
@@ -91,7 +99,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"{root / 'README.md'} is up to date" if args.check else f"rendered {root}")
             return 0
         print(
-            f"{root / 'README.md'} is stale: run `cortexmt-leaderboard render`",
+            f"{root / 'README.md'} (or the tables beside the paper in "
+            f"{root.parent / 'README.md'}) is stale: run `cortexmt-leaderboard render`",
             file=sys.stderr,
         )
         return 1
@@ -106,7 +115,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 def _verify(path: Path, schema: dict, args: argparse.Namespace) -> int:
     """0 when every replayed episode equals the file's, 1 on a mismatch or a refusal."""
     try:
-        verification = verify(path, schema, args.episodes, args.seed, args.checkpoint)
+        verification = verify(
+            path, schema, args.episodes, args.seed, args.checkpoint, workers=args.workers
+        )
     except VerifyError as error:
         print(f"cortexmt-leaderboard verify: refused: {error}", file=sys.stderr)
         return 1
