@@ -4,15 +4,18 @@ like it, and a failing rank stops the run; ``--device`` and ``--amp``.
 
 Two processes and one draw the same global batches and differ only in the order of
 floating-point sums (each process encodes its own share; DDP sums the gradients), so they
-agree within tolerances, not bit for bit. Measured on this machine over the 30 steps below:
-losses within 5e-8 (:data:`LOSS_TOLERANCE` 1e-6), the checkpoints' actions within 4e-5
-after 20 steps and 1.1e-4 after 30 (:data:`ACTION_TOLERANCE` 1e-3; one epoch of training
-moves them by 0.17), the optimiser's moments within 9e-8. Weights agree to 3e-6 but for
-the top adapter's biases and the BatchNorm's running mean (1e-3): the BatchNorm removes any
-constant shift of its input, so their loss gradient is zero up to rounding, and Adam turns
-rounding into steps of up to the learning rate; one process at 2 threads differs from
-itself at 1 thread there as much (and by 2e-6 in its losses). So checkpoints are compared
-by what they compute.
+agree within tolerances, not bit for bit, and how far rounding carries over 30 steps
+depends on the CPU: the top adapter's biases and the BatchNorm's running mean have a loss
+gradient of zero up to rounding (the BatchNorm removes any constant shift of its input),
+and Adam turns rounding into steps of up to the learning rate. So the two-process run is
+held to the spread of one process against itself at another thread count, measured in the
+same test (with floors, :data:`LOSS_TOLERANCE`): on an Intel machine two processes were
+within 5e-8 of one in their losses and 9e-8 in the optimiser's moments where one process
+at 2 threads was 2e-6 from itself at 1; on an AMD EPYC, 6.1e-6 and 8.8e-5 where 1 against
+2 threads gave 6.2e-5 and 6.9e-4 (training moves the loss by 6e-2 over the 30 steps).
+Checkpoints are compared by what they compute:
+actions within 4e-5 after 20 steps and 2e-4 after 30 (:data:`ACTION_TOLERANCE` 1e-3; one
+epoch of training moves them by 0.17).
 """
 
 from __future__ import annotations
@@ -33,8 +36,8 @@ from frozen_agents import TASKS
 from safetensors import safe_open
 from safetensors.torch import load_file
 
-#: Largest difference allowed between one process and two on a step's loss, and on an
-#: optimiser statistic.
+#: The least difference allowed between one process and two on a step's loss, and on an
+#: optimiser statistic: more where one process differs more from itself at 2 threads.
 LOSS_TOLERANCE = 1e-6
 #: Largest difference allowed between the actions of their checkpoints (eval mode).
 ACTION_TOLERANCE = 1e-3
@@ -151,18 +154,29 @@ def test_two_processes_train_validate_and_resume_as_one(tmp_path, monkeypatch, o
     resumed = launch_ranks(tmp_path, [*RUN, "--epochs", "3", "--workdir", str(two)], **losses)
     assert [code for code, _ in resumed] == [0, 0], resumed[0][1][-3000:]
     assert "resumed after epoch 2" in resumed[0][1]
-    one_losses = json.loads((tmp_path / "one.json").read_text())
+    # The rounding spread of this CPU: the one-process run again, at 2 threads.
+    torch.set_num_threads(2)
+    assert main([*RUN, "--epochs", "3", "--workdir", str(tmp_path / "one-2-threads")]) == 0
+    recorded = json.loads((tmp_path / "one.json").read_text())
+    one_losses, spread_losses = recorded[:30], recorded[30:]
     two_losses = json.loads((tmp_path / "two.json").read_text())
-    assert len(one_losses) == len(two_losses) == 30
-    loss_gap = max(abs(a - b) for a, b in zip(one_losses, two_losses, strict=True))
+    assert len(one_losses) == len(two_losses) == len(spread_losses) == 30
+    loss_gap, loss_spread = (
+        max(abs(a - b) for a, b in zip(one_losses, other, strict=True))
+        for other in (two_losses, spread_losses)
+    )
     action_gaps = [
         actions_gap(one / f, two / f) for f in ("epoch002.safetensors", "epoch003.safetensors")
     ]
-    state_gap = moments_gap(one / "state.safetensors", two / "state.safetensors")
+    state = "state.safetensors"
+    state_gap = moments_gap(one / state, two / state)
+    state_spread = moments_gap(one / state, tmp_path / "one-2-threads" / state)
     print(
-        f"largest differences: losses {loss_gap:.1e}, actions {action_gaps}, state {state_gap:.1e}"
+        f"largest differences: losses {loss_gap:.1e} (1 against 2 threads {loss_spread:.1e}), "
+        f"actions {action_gaps}, state {state_gap:.1e} (1 against 2 threads {state_spread:.1e})"
     )
-    assert loss_gap <= LOSS_TOLERANCE and state_gap <= LOSS_TOLERANCE
+    assert loss_gap <= max(LOSS_TOLERANCE, loss_spread)
+    assert state_gap <= max(LOSS_TOLERANCE, state_spread)
     assert max(action_gaps) <= ACTION_TOLERANCE
     assert abs(one_losses[0] - one_losses[-1]) > 100 * LOSS_TOLERANCE  # the weights moved
     # Rank 0 alone validated, once per epoch; both runs keep epoch 3 as the best.
