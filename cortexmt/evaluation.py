@@ -46,7 +46,7 @@ from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, DEFAULT_OBSERVATION, ObservationConfig
 from cortexmt.journal import Journal
 from cortexmt.metrics import aggregates, episode_score
-from cortexmt.provenance import git_commit
+from cortexmt.provenance import cpu, git_commit
 from cortexmt.workers import (
     WorkerError,
     capped_by_user,
@@ -772,6 +772,8 @@ def _results(
             "python": platform.python_version(),
             "workers": config.workers,
             "threads_per_worker": config.threads_per_process(),
+            # The CPU that played, where it is this one (Ray actors may run elsewhere).
+            **(cpu() if config.backend == "local" else {}),
             **played_on,
         },
         "wall_time_s": round(wall_time, 1),

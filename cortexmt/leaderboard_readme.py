@@ -319,7 +319,9 @@ def _scale(s: Submission) -> str:
 
 
 def _hardware(hardware: dict) -> str:
-    return f"{hardware.get('cpus', '?')} CPUs, {_plural(hardware.get('workers', '?'), 'worker')}"
+    model = f" ({hardware['cpu_model']})" if hardware.get("cpu_model") else ""
+    workers = _plural(hardware.get("workers", "?"), "worker")
+    return f"{hardware.get('cpus', '?')} CPUs{model}, {workers}"
 
 
 def _adaptation_label(s: Submission) -> str:

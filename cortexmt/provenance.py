@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 
@@ -18,3 +19,31 @@ def git_commit() -> str:
         ["git", "rev-parse", "HEAD"], capture_output=True, text=True, cwd=Path(__file__).parent
     )
     return out.stdout.strip() or "unknown"
+
+
+#: The ``hardware`` fields of a results file that say which CPU played it (see :func:`cpu`).
+CPU_FIELDS = ("cpu_vendor", "cpu_model", "cpu_capability")
+
+
+def cpu() -> dict[str, str]:
+    """What decides how this machine's float kernels round: the CPU's vendor and model (from
+    ``/proc/cpuinfo``, where there is one) and, once torch is loaded, the instruction set its
+    kernels dispatch to. The same torch computation on identical inputs gives other bits on
+    another CPU (the shipped policy's actions differed by 1.5e-6 between an AMD EPYC and the
+    machine that wrote ``tests/data/adapters_regression.safetensors``), and a closed-loop
+    episode carries such a difference to another return: episodes replay bit for bit on a
+    CPU like the one that played them."""
+    found = {}
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        lines = []
+    for line in lines:
+        key, _, value = line.partition(":")
+        field = {"vendor_id": "cpu_vendor", "model name": "cpu_model"}.get(key.strip())
+        if field and field not in found:
+            found[field] = value.strip()
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        found["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+    return found

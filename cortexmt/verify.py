@@ -51,7 +51,7 @@ from cortexmt.evaluation import (
     torch_threads,
 )
 from cortexmt.leaderboard import migrated, observation_of, read_json
-from cortexmt.provenance import git_commit
+from cortexmt.provenance import CPU_FIELDS, cpu, git_commit
 
 #: The packages whose versions define the benchmark's physics and rendering (pyproject.toml
 #: pins them exactly).
@@ -426,6 +426,7 @@ def verify(
     result = Verification(path, seed, per_task, config.batch_size, notes=notes)
     say(f"verify: --seed {seed}; {len(batches)} batches to replay")
     agent = load_checked_agent(config, data)
+    notes.append(check_cpu(data["hardware"]))  # torch is loaded now, where the agent uses it
     with tempfile.TemporaryDirectory(prefix="cortexmt-verify-") as scratch:
         adaptations = adaptation_files(data, agent, config, Path(scratch), result, say)
         playable = [b for b in batches if b[0] not in result.adaptation_mismatches]
@@ -457,7 +458,8 @@ def _replay(config, batches, agent, adaptations, say, workers) -> dict[tuple[str
 
 
 def _provenance_note(data: dict[str, Any]) -> str:
-    """What verify does not hold fixed: the code and the CPU."""
+    """What verify does not hold fixed: the code (and the CPU, where the file does not say
+    which played it; :func:`check_cpu` refuses another one where it does)."""
     here = git_commit()
     code = "the same commit" if here == data["commit"] else f"this checkout's {here[:10]}"
     recorded = data["hardware"]
@@ -466,6 +468,35 @@ def _provenance_note(data: dict[str, Any]) -> str:
         f"code: recorded commit {data['commit'][:10]}, replayed with {code}; CPU: recorded "
         f"{machine}, here {platform.machine()}"
     )
+
+
+def _cpu_text(description: dict[str, Any]) -> str:
+    return " / ".join(str(description[k]) for k in CPU_FIELDS if k in description) or "unknown"
+
+
+def check_cpu(hardware: dict[str, Any]) -> str:
+    """Refuses a file played on another CPU than this one (vendor, model, torch's instruction
+    set; :func:`cortexmt.provenance.cpu`): the same torch computation rounds differently
+    there, so its episodes cannot be replayed bit for bit. Returns a note; for files that do
+    not record their CPU (written before the harness recorded it), that the replay holds
+    only on a CPU like the run's."""
+    here = cpu()
+    recorded = {k: hardware[k] for k in CPU_FIELDS if k in hardware}
+    if not recorded:
+        return (
+            f"CPU played on: not recorded (files of this age; here {_cpu_text(here)}): a torch "
+            "agent's episodes replay bit for bit only on a CPU like the run's, so a mismatch "
+            "may be the CPU's (leaderboard/verification/README.md)"
+        )
+    differ = {k: v for k, v in recorded.items() if k in here and here[k] != v}
+    if differ:
+        raise VerifyError(
+            f"the run was played on another CPU ({_cpu_text(recorded)}; here "
+            f"{_cpu_text(here)}): torch's float kernels round differently there, and an "
+            "episode carries that to another return, so it cannot be replayed bit for bit "
+            "here; verify it on a machine with the run's CPU"
+        )
+    return f"CPU: {_cpu_text(recorded)} (as recorded)"
 
 
 # --- few-shot adaptations ----------------------------------------------------------------------

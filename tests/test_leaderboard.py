@@ -873,3 +873,12 @@ def test_compare_refuses_runs_at_different_scales(board, capsys):
     assert "different observation scales" in error
     same = write(board, at_scale(results(), 96, 96), run="same")  # v2, the same scale as a
     assert main(["compare", str(a), str(same), "--root", str(board)]) == 0
+
+
+def test_the_cpu_a_run_recorded_is_in_its_hardware_cell_escaped(board):
+    data = hand_scored()
+    data["hardware"] |= {"cpu_vendor": "AuthenticAMD", "cpu_model": "AMD EPYC | <b>x</b>"}
+    write(board, data)
+    render(board)
+    row = next(line for line in (board / "README.md").read_text().splitlines() if "[run]" in line)
+    assert row.endswith(" | 2 CPUs (AMD EPYC &#124; &lt;b&gt;x&lt;/b&gt;), 1 worker |"), row

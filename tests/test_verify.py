@@ -16,6 +16,7 @@ import cortexmt.verify as verify_module
 from cortexmt.catalogue import ObservationConfig
 from cortexmt.cli.leaderboard import main
 from cortexmt.evaluation import EvalConfig, evaluate
+from cortexmt.provenance import CPU_FIELDS, cpu
 from cortexmt.verify import file_hashes
 
 TASK = "adroit-pen"  # 100 steps: the cheapest episodes
@@ -255,6 +256,29 @@ def test_weights_that_changed_since_the_run_are_refused(tmp_path, capsys):
     assert verify(capsys, path, "--episodes", "1", "--checkpoint", str(kept))[0] == 0
     code, _, err = verify(capsys, path, "--episodes", "1", "--checkpoint", str(weights))
     assert code == 1 and "its SHA-256 is " in err
+
+
+def test_a_run_records_its_cpu_and_another_cpu_is_refused(tmp_path, capsys):
+    import torch  # loaded, as for a torch agent: its kernels' instruction set is recorded
+
+    path = run(tmp_path, episodes=1)
+    hardware = json.loads(path.read_text())["hardware"]
+    here = cpu()
+    assert {k: hardware[k] for k in here} == here and "cpu_vendor" in here
+    assert here["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    code, out, _ = verify(capsys, path, "--episodes", "1")
+    assert code == 0 and f"CPU: {' / '.join(here.values())} (as recorded)" in out
+    edit(path, lambda data: data["hardware"].update(cpu_model="Another CPU"))
+    code, out, err = verify(capsys, path, "--episodes", "1")
+    assert code == 1 and out == ""
+    assert "refused: the run was played on another CPU (" in err and "Another CPU" in err
+
+
+def test_a_file_that_does_not_record_its_cpu_is_replayed_with_a_note(tmp_path, capsys):
+    path = run(tmp_path, episodes=1)
+    edit(path, lambda data: [data["hardware"].pop(k, None) for k in CPU_FIELDS])
+    code, out, _ = verify(capsys, path, "--episodes", "1")
+    assert code == 0 and "CPU played on: not recorded (files of this age; here " in out
 
 
 def test_other_simulator_versions_are_refused(tmp_path, capsys, monkeypatch):
