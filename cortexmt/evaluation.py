@@ -143,11 +143,12 @@ class EvalConfig:
         ]
 
     def fingerprint(self, checkpoint: dict[str, Any] | None = None) -> dict[str, Any]:
-        """What a resumed run must share with the interrupted one, code commit and weights
-        included: a results file records one commit and one checkpoint hash, so its episodes
-        must all come from them. The weights go by hash, not path (a file replaced at the same
-        path is other weights): ``checkpoint`` is their :func:`checkpoint_record`, by default
-        that of ``self.checkpoint`` (an agent's default weights are known once it is loaded)."""
+        """What a resumed run must share with the interrupted one, code commit, weights and
+        CPU included: a results file records one commit, one checkpoint hash and one CPU, so
+        its episodes must all come from them. The weights go by hash, not path (a file
+        replaced at the same path is other weights): ``checkpoint`` is their
+        :func:`checkpoint_record`, by default that of ``self.checkpoint`` (an agent's default
+        weights are known once it is loaded)."""
         keys = ("agent", "tasks", "split", "episodes", "batch_size")
         shared = {
             k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items() if k in keys
@@ -165,6 +166,8 @@ class EvalConfig:
             shared["threads"] = self.threads
         if self.device != "cpu":
             shared["device"] = self.device
+        if self.backend == "local":  # episodes replay bit for bit on the CPU that played them
+            shared["cpu"] = cpu()
         return {**shared, "commit": git_commit()}
 
     def threads_per_process(self) -> int:

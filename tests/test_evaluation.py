@@ -330,6 +330,20 @@ def test_a_resumed_run_whose_checkpoint_changed_is_refused(logging_agent, tmp_pa
     assert not out.exists()
 
 
+def test_a_run_resumed_on_another_cpu_is_refused(logging_agent, tmp_path, monkeypatch):
+    import cortexmt.evaluation as evaluation
+
+    config = _config(agent="logging")
+    out = tmp_path / "r.json"
+    _interrupt(config, out, monkeypatch)
+    here = evaluation.cpu()
+    monkeypatch.setattr(evaluation, "cpu", lambda: {**here, "cpu_model": "Another CPU"})
+    with pytest.raises(JournalError, match="belongs to a different run.*cpu"):
+        evaluate(config, out, progress=False)
+    monkeypatch.setattr(evaluation, "cpu", lambda: here)
+    assert evaluate(config, out, progress=False)["hardware"]["cpu_vendor"] == here["cpu_vendor"]
+
+
 def test_a_run_on_default_weights_records_their_path_and_hash(logging_agent, tmp_path):
     results = evaluate(_config(agent="logging", episodes=1), tmp_path / "r.json", progress=False)
     default = logging_agent.site / "default-weights.bin"
