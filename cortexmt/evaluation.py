@@ -146,15 +146,17 @@ class EvalConfig:
         """What a resumed run must share with the interrupted one, code commit, weights and
         CPU included: a results file records one commit, one checkpoint hash and one CPU, so
         its episodes must all come from them. The weights go by hash, not path (a file
-        replaced at the same path is other weights): ``checkpoint`` is their
-        :func:`checkpoint_record`, by default that of ``self.checkpoint`` (an agent's default
-        weights are known once it is loaded)."""
+        replaced at the same path is other weights, and the same file in another checkout
+        of the commit, a worktree at another path, is the same weights): ``checkpoint`` is
+        their :func:`checkpoint_record`, by default that of ``self.checkpoint`` (an agent's
+        default weights are known once it is loaded)."""
         keys = ("agent", "tasks", "split", "episodes", "batch_size")
         shared = {
             k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items() if k in keys
         }
         shared["image_size"] = self.observation.image_size
-        shared["checkpoint"] = checkpoint or checkpoint_record(self.checkpoint)
+        weights = checkpoint or checkpoint_record(self.checkpoint)
+        shared["checkpoint"] = {k: v for k, v in weights.items() if k != "path"} if weights else None
         # Absent when unused, so journals of runs without them still resume.
         if self.observation.crops:
             shared["render_size"] = self.observation.render_size

@@ -330,6 +330,19 @@ def test_a_resumed_run_whose_checkpoint_changed_is_refused(logging_agent, tmp_pa
     assert not out.exists()
 
 
+def test_the_same_weights_at_another_path_resume(logging_agent, tmp_path, monkeypatch):
+    """A worktree of the same commit elsewhere holds the shipped weights at another path."""
+    first, second = tmp_path / "a" / "weights.bin", tmp_path / "b" / "weights.bin"
+    for path in (first, second):
+        path.parent.mkdir()
+        path.write_bytes(b"the same weights")
+    out = tmp_path / "r.json"
+    _interrupt(_config(agent="logging", checkpoint=str(first)), out, monkeypatch)
+    resumed = evaluate(_config(agent="logging", checkpoint=str(second)), out, progress=False)
+    assert logging_agent() == [[400, 401], [402], [402]]  # [400, 401] not played again
+    assert resumed["checkpoint"] == {"path": str(second), "sha256": _sha256(b"the same weights")}
+
+
 def test_a_run_resumed_on_another_cpu_is_refused(logging_agent, tmp_path, monkeypatch):
     import cortexmt.evaluation as evaluation
 
@@ -361,7 +374,8 @@ def test_a_shipped_agent_default_checkpoint_is_recorded_with_its_encoder():
         "sha256": card["sha256"],
         "encoder": card["encoder"],  # the encoder the checkpoint names, by name and hash
     }
-    assert _config(agent="single-task-cls").fingerprint(record)["checkpoint"] == record
+    fingerprint = _config(agent="single-task-cls").fingerprint(record)
+    assert fingerprint["checkpoint"] == {k: record[k] for k in ("sha256", "encoder")}
 
 
 def _edit_entry(journal: Path, seeds: list[int], edit) -> None:
