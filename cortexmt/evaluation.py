@@ -6,10 +6,11 @@ batches are journalled (one SQLite transaction each, :mod:`cortexmt.journal`) ne
 output file; an interrupted run picks up from the journal and never recomputes a finished
 episode, provided it plays the same weights (the journal holds the checkpoint's hash).
 
-Whatever goes wrong is an :class:`EvaluationError` naming agent, task and step (or the file):
-an agent that raises, hangs past ``step_timeout`` or reads pixels it declared it does not
-need; a worker process that dies twice on one batch (once is reported and the batch played
-again). Worker processes never outlive the run that started them.
+Batches are played by :func:`cortexmt.lockstep.run_batch`, here, in local worker processes
+or on Ray actors. Whatever goes wrong is an :class:`EvaluationError` naming agent, task and
+step (or the file): an agent that misbehaves in a batch (:mod:`cortexmt.lockstep`), a
+worker process that dies twice on one batch (once is reported and the batch played again).
+Worker processes never outlive the run that started them.
 """
 
 from __future__ import annotations
@@ -19,12 +20,11 @@ import json
 import logging
 import os
 import platform
-import signal
 import sys
 import tempfile
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from contextlib import ExitStack, closing, contextmanager, nullcontext
 from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
@@ -36,16 +36,13 @@ import numpy as np
 from cortexmt import devices, fewshot
 from cortexmt.agents import (
     Agent,
-    AgentError,
-    TaskInfo,
     check_device,
-    describe_error,
-    load_agent,
 )
 from cortexmt.atomic import write_atomically
-from cortexmt.catalogue import ACTION_SIZE, CATALOGUE, DEFAULT_OBSERVATION, ObservationConfig
+from cortexmt.catalogue import CATALOGUE, DEFAULT_OBSERVATION, ObservationConfig
 from cortexmt.journal import Journal
-from cortexmt.metrics import aggregates, episode_score
+from cortexmt.lockstep import EvaluationError, forget_agents, keep_agent, load_to_play, run_batch
+from cortexmt.metrics import aggregates
 from cortexmt.provenance import cpu, git_commit
 from cortexmt.workers import (
     WorkerError,
@@ -61,10 +58,6 @@ FIRST_SEED = {"val": 400, "test": 500}
 BACKENDS = ("local", "ray")
 
 log = logging.getLogger(__name__)
-
-
-class EvaluationError(RuntimeError):
-    """An agent misbehaved; the run stops rather than score a broken episode."""
 
 
 @dataclass(frozen=True)
@@ -156,7 +149,9 @@ class EvalConfig:
         }
         shared["image_size"] = self.observation.image_size
         weights = checkpoint or checkpoint_record(self.checkpoint)
-        shared["checkpoint"] = {k: v for k, v in weights.items() if k != "path"} if weights else None
+        shared["checkpoint"] = (
+            {k: v for k, v in weights.items() if k != "path"} if weights else None
+        )
         # Absent when unused, so journals of runs without them still resume.
         if self.observation.crops:
             shared["render_size"] = self.observation.render_size
@@ -222,179 +217,6 @@ def _named_encoder(path: Path) -> dict[str, Any] | None:
         return json.loads(encoder) if encoder is not None else None
     except (SafetensorError, OSError, ValueError):
         return None
-
-
-# --- one batch, in whichever process runs it ------------------------------------------
-
-#: The agents this process has built, by (name, checkpoint, options, device): a worker
-#: process or Ray actor builds each once and keeps it across batches.
-_AGENTS: dict[tuple, Agent] = {}
-
-
-def _agent(
-    name: str, checkpoint: str | None, options: tuple[tuple[str, str], ...], device: str
-) -> Agent:
-    key = (name, checkpoint, options, device)
-    if key not in _AGENTS:
-        _AGENTS[key] = _load(name, checkpoint, options, device)
-    return _AGENTS[key]
-
-
-def _load(
-    name: str, checkpoint: str | None, options: tuple[tuple[str, str], ...], device: str = "cpu"
-) -> Agent:
-    """:func:`load_agent`, an agent's own failure to start made an :class:`EvaluationError`
-    (the registry's refusals, an unknown name or option, stay ``KeyError``/``ValueError``)."""
-    try:
-        return load_agent(name, checkpoint, device=device, **dict(options))
-    except AgentError as error:
-        raise EvaluationError(str(error)) from error
-
-
-class _StepTimeout(BaseException):
-    """Raised into an agent's call when its time is up: not an ``Exception``, so that an
-    agent's own ``except Exception`` cannot swallow it."""
-
-
-@contextmanager
-def _time_limit(seconds: float | None):
-    """Raises :class:`_StepTimeout` into the block once it has run ``seconds`` (a SIGALRM
-    timer: this process's main thread only; ``None``: no limit)."""
-    if seconds is None:
-        yield
-        return
-
-    def expire(signum, frame):
-        raise _StepTimeout
-
-    previous = signal.signal(signal.SIGALRM, expire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
-
-
-def _call_agent(method: Callable, arguments: tuple, where: str, timeout: float | None) -> Any:
-    """``method(*arguments)`` (an agent's ``reset`` or ``act``), whatever goes wrong in it an
-    :class:`EvaluationError` saying ``where``: the agent's own error in one line (its
-    traceback stays the error's cause), a call that outlasts ``timeout``, or a read of the
-    pixels an agent declaring ``needs_pixels = False`` is not given."""
-    name = method.__name__
-    try:
-        with _time_limit(timeout):
-            return method(*arguments)
-    except _StepTimeout:
-        raise EvaluationError(
-            f"{where}: {name} did not return within the step timeout ({timeout:g} s)"
-        ) from None
-    except EvaluationError:
-        raise
-    except KeyError as error:
-        if error.args == ("pixels",) and not method.__self__.needs_pixels:
-            raise EvaluationError(
-                f"{where}: {name} read observations['pixels'], but the agent declares "
-                "needs_pixels = False, so none are rendered (declare needs_pixels = True)"
-            ) from error
-        raise EvaluationError(f"{where}: {name} raised {describe_error(error)}") from error
-    except Exception as error:
-        raise EvaluationError(f"{where}: {name} raised {describe_error(error)}") from error
-
-
-def check_actions(actions: Any, batch: int, agent: str, task: str, step: int) -> np.ndarray:
-    array = np.asarray(actions, dtype=np.float64)
-    where = f"agent {agent!r} on {task}, step {step}"
-    if array.shape != (batch, ACTION_SIZE):
-        raise EvaluationError(
-            f"{where}: actions of shape {array.shape}, expected {(batch, ACTION_SIZE)}"
-        )
-    if not np.all(np.isfinite(array)):
-        raise EvaluationError(f"{where}: non-finite actions")
-    return array
-
-
-def run_batch(
-    agent_name: str,
-    checkpoint: str | None,
-    task: str,
-    seeds: Sequence[int],
-    observation: ObservationConfig,
-    video_path: str | None = None,
-    agent_options: tuple[tuple[str, str], ...] = (),
-    adaptation: str | None = None,
-    step_timeout: float | None = None,
-    device: str = "cpu",
-) -> list[dict[str, Any]]:
-    """Plays one lockstep batch of episodes at the ``observation`` scale; returns one record
-    per episode.
-
-    With ``video_path``, the batch's first episode is also written there as an mp4.
-    ``step_timeout``: the seconds each of the agent's calls may take; ``device``: where the
-    agent's models run.
-    """
-    import gymnasium as gym
-
-    agent = _agent(agent_name, checkpoint, agent_options, device)
-    fewshot.apply(agent, task, adaptation)
-    info = TaskInfo.of(task)
-    spec = info.spec
-    record_video = video_path is not None
-    envs = [
-        gym.make(
-            spec.env_id,
-            observation=observation,
-            pixels=agent.needs_pixels,
-            render_mode="rgb_array" if record_video and i == 0 else None,
-        )
-        for i in range(len(seeds))
-    ]
-    try:
-        observations = [env.reset(seed=seed)[0] for env, seed in zip(envs, seeds, strict=True)]
-        simulators = [env.unwrapped for env in envs] if agent.privileged else None
-        where = f"agent {agent_name!r} on {task}"
-        reset = (info, list(seeds), simulators)
-        _call_agent(agent.reset, reset, f"{where}, reset for seeds {list(seeds)}", step_timeout)
-        rewards = np.zeros((len(envs), spec.horizon))
-        successes = np.zeros((len(envs), spec.horizon), dtype=bool)
-        frames = [envs[0].render()] if record_video else []
-        for step in range(spec.horizon):
-            batch = {key: np.stack([o[key] for o in observations]) for key in observations[0]}
-            output = _call_agent(agent.act, (batch,), f"{where}, step {step}", step_timeout)
-            actions = check_actions(output, len(envs), agent_name, task, step)
-            for row, env in enumerate(envs):
-                observation, reward, _, _, step_info = env.step(actions[row])
-                observations[row] = observation
-                rewards[row, step] = reward
-                successes[row, step] = step_info["success"]
-            if record_video:
-                frames.append(envs[0].render())
-        if record_video:
-            _write_video(Path(video_path), frames, envs[0])
-    finally:
-        for env in envs:
-            env.close()
-    return [
-        {
-            "seed": int(seed),
-            "score": episode_score(spec.metric, list(rewards[row]), list(successes[row])),
-            "return": float(rewards[row].sum()),
-            "success_last": bool(successes[row, -1]),
-            "success_any": bool(successes[row].any()),
-        }
-        for row, seed in enumerate(seeds)
-    ]
-
-
-def _write_video(path: Path, frames: list[np.ndarray], env) -> None:
-    import imageio.v2 as imageio
-
-    fps = env.unwrapped.metadata.get("render_fps", 20)
-
-    def write(temporary: str) -> None:
-        imageio.mimsave(temporary, frames, fps=fps, format="FFMPEG")
-
-    write_atomically(path, write)
 
 
 # --- the run --------------------------------------------------------------------------
@@ -502,8 +324,8 @@ def replay_batches(
     with ``agent`` (loaded from ``config``), or in ``workers`` local processes that load it
     from ``config`` themselves. ``cortexmt.verify`` checks results with it."""
     if workers == 1:
-        _AGENTS.clear()
-        _AGENTS[(config.agent, config.checkpoint, config.agent_options, config.device)] = agent
+        forget_agents()
+        keep_agent(agent, config.agent, config.checkpoint, config.agent_options, config.device)
     here = replace(config, workers=workers, backend="local", address=None)
     yield from _run_batches(here, batches, adaptations)
 
@@ -546,7 +368,7 @@ def _evaluate(
             stack.enter_context(Journal(out, config.batches()).open())
             for config, out in zip(configs, outs, strict=True)
         ]
-        _AGENTS.clear()
+        forget_agents()
         runs = [
             _prepare(config, out, journal, agent)
             for config, out, journal in zip(configs, outs, journals, strict=True)
@@ -612,11 +434,11 @@ def _prepare(config: EvalConfig, out: Path, journal: Journal, agent: Agent | Non
     would hold device memory that the processes playing them need."""
     here = config.device if config.plays_here() else "cpu"
     if agent is None:
-        agent = _load(config.agent, config.checkpoint, config.agent_options, here)
+        agent = load_to_play(config.agent, config.checkpoint, config.agent_options, here)
     checkpoint = checkpoint_record(checkpoint_path(config.checkpoint, agent))
     journal.resume(config.fingerprint(checkpoint))
     # In-process batches reuse this instance.
-    _AGENTS[(config.agent, config.checkpoint, config.agent_options, here)] = agent
+    keep_agent(agent, config.agent, config.checkpoint, config.agent_options, here)
     adaptation, adaptations = _adapt(config, agent, out)
     return _Run(config, out, journal, agent, checkpoint, adaptation, adaptations)
 

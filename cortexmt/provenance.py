@@ -21,14 +21,17 @@ def git_commit() -> str:
     return out.stdout.strip() or "unknown"
 
 
-#: The ``hardware`` fields of a results file that say which CPU played it (see :func:`cpu`).
-CPU_FIELDS = ("cpu_vendor", "cpu_model", "cpu_capability")
+#: The ``hardware`` fields of a results file that say which CPU, and which torch build on it,
+#: played it (see :func:`cpu`).
+CPU_FIELDS = ("cpu_vendor", "cpu_model", "cpu_capability", "torch_build")
 
 
 def cpu() -> dict[str, str]:
     """What decides how this machine's float kernels round: the CPU's vendor and model (from
     ``/proc/cpuinfo``, where there is one) and, once torch is loaded, the instruction set its
-    kernels dispatch to. The same torch computation on identical inputs gives other bits on
+    kernels dispatch to and torch's build (its version with the local tag, ``2.14.1+cu130``:
+    the pin ``torch==2.14.1`` resolves to other builds on other indexes, and each bundles its
+    own MKL and oneDNN). The same torch computation on identical inputs gives other bits on
     another CPU (the shipped policy's actions differed by 1.5e-6 between an AMD EPYC and the
     machine that wrote ``tests/data/adapters_regression.safetensors``), and a closed-loop
     episode carries such a difference to another return: episodes replay bit for bit on a
@@ -46,4 +49,5 @@ def cpu() -> dict[str, str]:
     torch = sys.modules.get("torch")
     if torch is not None:
         found["cpu_capability"] = torch.backends.cpu.get_cpu_capability()
+        found["torch_build"] = torch.__version__
     return found

@@ -476,10 +476,10 @@ def _cpu_text(description: dict[str, Any]) -> str:
 
 def check_cpu(hardware: dict[str, Any]) -> str:
     """Refuses a file played on another CPU than this one (vendor, model, torch's instruction
-    set; :func:`cortexmt.provenance.cpu`): the same torch computation rounds differently
-    there, so its episodes cannot be replayed bit for bit. Returns a note; for files that do
-    not record their CPU (written before the harness recorded it), that the replay holds
-    only on a CPU like the run's."""
+    set) or by another torch build (:func:`cortexmt.provenance.cpu`): the same torch
+    computation rounds differently there, so its episodes cannot be replayed bit for bit.
+    Returns a note; for files that do not record their CPU (written before the harness
+    recorded it), that the replay holds only on a CPU like the run's."""
     here = cpu()
     recorded = {k: hardware[k] for k in CPU_FIELDS if k in hardware}
     if not recorded:
@@ -491,7 +491,7 @@ def check_cpu(hardware: dict[str, Any]) -> str:
     differ = {k: v for k, v in recorded.items() if k in here and here[k] != v}
     if differ:
         raise VerifyError(
-            f"the run was played on another CPU ({_cpu_text(recorded)}; here "
+            f"the run was played on another CPU or torch build ({_cpu_text(recorded)}; here "
             f"{_cpu_text(here)}): torch's float kernels round differently there, and an "
             "episode carries that to another return, so it cannot be replayed bit for bit "
             "here; verify it on a machine with the run's CPU"

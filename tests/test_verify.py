@@ -271,7 +271,18 @@ def test_a_run_records_its_cpu_and_another_cpu_is_refused(tmp_path, capsys):
     edit(path, lambda data: data["hardware"].update(cpu_model="Another CPU"))
     code, out, err = verify(capsys, path, "--episodes", "1")
     assert code == 1 and out == ""
-    assert "refused: the run was played on another CPU (" in err and "Another CPU" in err
+    assert "refused: the run was played on another CPU or torch build (" in err
+    assert "Another CPU" in err
+
+
+def test_a_run_records_its_torch_build_and_another_build_is_refused(tmp_path, capsys):
+    import torch
+
+    path = run(tmp_path, episodes=1)
+    assert json.loads(path.read_text())["hardware"]["torch_build"] == torch.__version__
+    edit(path, lambda data: data["hardware"].update(torch_build="2.14.1+cpu"))
+    code, out, err = verify(capsys, path, "--episodes", "1")
+    assert code == 1 and out == "" and "2.14.1+cpu; here " in err
 
 
 def test_a_file_that_does_not_record_its_cpu_is_replayed_with_a_note(tmp_path, capsys):

@@ -1,7 +1,7 @@
 """One success and one failure per benchmark, as mp4s and a contact sheet (the paper's
 Figure 5), for any registered agent.
 
-Episodes are played by the harness's own :func:`cortexmt.evaluation.run_batch` (one seed a
+Episodes are played by the harness's own :func:`cortexmt.lockstep.run_batch` (one seed a
 batch, its video written), so what is shown is what ``cortexmt-eval`` scores. Candidates
 go round the benchmark's tasks, seed after seed of the split, until a success and a
 failure are both found or the benchmark's episode budget is spent; what was played and
@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from cortexmt.catalogue import ObservationConfig, TaskSpec
-from cortexmt.evaluation import FIRST_SEED, run_batch
+from cortexmt.evaluation import FIRST_SEED
+from cortexmt.lockstep import run_batch
 
 #: The outcomes a rollout is looked for with.
 OUTCOMES = ("success", "failure")
