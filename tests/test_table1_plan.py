@@ -148,3 +148,30 @@ def test_a_failed_job_stops_the_runner_and_a_dead_runners_lock_is_taken_over(tmp
     output = runner.communicate(timeout=60)[0]
     assert runner.returncode == 3 and "stopping: fails failed" in output
     assert (home / "stale").exists() and not (home / "later").exists()
+
+
+def test_status_shows_a_running_jobs_progress_and_an_interrupted_runs_journal(tmp_path):
+    import sqlite3
+
+    home, plan = tmp_path / "home", tmp_path / "plan.tsv"
+    write_plan(
+        plan,
+        [
+            ("playing", "-", "$H/a.json", "true"),
+            ("stopped", "-", "$H/b.json", "true"),
+        ],
+    )
+    logs, lock = home / "table1" / "logs", home / "table1" / "locks" / "playing"
+    logs.mkdir(parents=True)
+    lock.mkdir(parents=True)
+    (lock / "pid").write_text(f"{os.getpid()}\n")  # a live process holds it
+    bars = ["adapters:   3%| | 10/360 [01:04<37:41, 6.46s/ep]", "  6%| | 20/360 [02:30<43:49]"]
+    (logs / "playing.log").write_text("\r".join(bars))
+    with sqlite3.connect(home / "b.json.partial.sqlite") as db:
+        db.execute("CREATE TABLE batches (task TEXT, seeds TEXT, episodes TEXT)")
+        db.executemany("INSERT INTO batches VALUES (?, ?, ?)", [("t", "[]", "[]")] * 3)
+    status = run(plan, home, "--status").communicate(timeout=30)[0].splitlines()
+    assert status == [
+        "running  playing (20/360 [02:30<43:49])",
+        "ready    stopped (3 batches journalled)",
+    ]

@@ -6,7 +6,8 @@
 # machine's two heavy jobs): each takes a job under a lock, so none is run twice.
 #
 #   runs/table1/run.sh            run jobs until none is left that can start
-#   runs/table1/run.sh --status   say which jobs are done, running, ready or waiting
+#   runs/table1/run.sh --status   say which jobs are done, running (with their progress bar),
+#                                 ready (with the batches an interrupted run journalled) or waiting
 #
 # Run it from the root of a detached worktree of the commit the results are to record, with
 # that worktree's venv on PATH. $CORTEXMT_HOME (default ~/.cache/cortexmt) holds datasets,
@@ -64,13 +65,33 @@ Path(sys.argv[2]).write_text(json.dumps(hashes, indent=1) + "\n")
 PY
 }
 
+journalled() {  # journalled RESULTS: " (N batches journalled)" for an interrupted evaluation
+    local journal
+    journal="$(expand "$1").partial.sqlite"
+    [ -e "$journal" ] || return 0
+    python3 - "$journal" <<'PY'
+import sqlite3, sys
+try:
+    db = sqlite3.connect(f"file:{sys.argv[1]}?mode=ro", uri=True, timeout=5)
+    print(f" ({db.execute('SELECT COUNT(*) FROM batches').fetchone()[0]} batches journalled)")
+except sqlite3.Error as error:
+    print(f" (journal unreadable: {error})")
+PY
+}
+
+progress() {  # progress NAME: " (10/360 [01:04<37:41, ...])", the last progress bar in its log
+    local bar
+    bar="$(tail -c 4000 "$LOGS/$1.log" 2>/dev/null | tr '\r' '\n' | grep -oE '[0-9]+/[0-9]+ \[[^]]*\]' | tail -n 1)"
+    [ -n "$bar" ] && printf ' (%s)' "$bar"
+}
+
 status() {
     local name needs creates command
     while IFS=$'\t' read -r name needs creates command; do
         [[ "$name" == \#* ]] && continue
         if all_exist "$creates"; then echo "done     $name"
-        elif lock_held "$name"; then echo "running  $name"
-        elif all_exist "$needs"; then echo "ready    $name"
+        elif lock_held "$name"; then echo "running  $name$(progress "$name")"
+        elif all_exist "$needs"; then echo "ready    $name$(journalled "$creates")"
         else echo "waiting  $name (needs $needs)"
         fi
     done < "$PLAN"
