@@ -543,9 +543,44 @@ def _check_same_seeds(a: Submission, b: Submission, names: Iterable[str]) -> Non
             )
 
 
+def _on_shared_seeds(
+    a: Submission, b: Submission, names: list[str]
+) -> tuple[Submission, Submission, str | None]:
+    """Both runs cut to the episodes of the seeds both played on each task (a 30-episode
+    run shares its first 10 seeds with a 10-episode one), and a note saying so when that
+    leaves some out; refuses a task on which they share no seed."""
+    kept: dict[str, set[int]] = {}
+    for name in names:
+        seeds = [[e["seed"] for e in s.data["tasks"][name]["episodes"]] for s in (a, b)]
+        kept[name] = set(seeds[0]) & set(seeds[1])
+        if not kept[name]:
+            raise SubmissionError(
+                f"{name}: {a.path} ran seeds {seeds[0]}, {b.path} ran {seeds[1]}; "
+                "a paired comparison needs the same seeds"
+            )
+    counts = [sum(len(s.data["tasks"][n]["episodes"]) for n in names) for s in (a, b)]
+    common = sum(len(seeds) for seeds in kept.values())
+    if counts == [common, common]:
+        return a, b, None
+
+    def cut(s: Submission) -> Submission:
+        tasks = {
+            name: {**task, "episodes": [e for e in task["episodes"] if e["seed"] in kept[name]]}
+            for name, task in s.data["tasks"].items()
+            if name in kept
+        }
+        return Submission(s.path, s.run, {**s.data, "tasks": tasks})
+
+    note = (
+        f"On the {common} episodes (task, seed) both played: A played {counts[0]}, "
+        f"B {counts[1]} on these tasks; every column is over the shared ones."
+    )
+    return cut(a), cut(b), note
+
+
 def compare(a: Submission, b: Submission) -> str:
     """A markdown table of two runs and their difference A - B with its paired standard
-    error, over the aggregates whose tasks both ran on the same seeds and at the same
+    error, over the aggregates whose tasks both ran, on the seeds both played, at the same
     observation scale (other frames are another benchmark)."""
     scales = [observation_of(s.path, s.data) for s in (a, b)]
     if scales[0] != scales[1]:
@@ -554,13 +589,14 @@ def compare(a: Submission, b: Submission) -> str:
             "observation scales (image size, render size) are not compared"
         )
     shared = set(a.data["tasks"]) & set(b.data["tasks"])
-    _check_same_seeds(a, b, sorted(shared))
     groups = _comparison_groups(shared)
     if not groups:
         raise SubmissionError(f"{a.path} and {b.path} share no complete set of tasks")
+    labels = [f"A: {_agent_label(a)}, {a.path}", f"B: {_agent_label(b)}, {b.path}"]
+    a, b, note = _on_shared_seeds(a, b, sorted(shared))
     lines = [
-        f"A: {_agent_label(a)}, {a.path}",
-        f"B: {_agent_label(b)}, {b.path}",
+        *labels,
+        *([note] if note else []),
         "",
         "| aggregate | A | B | A - B (paired) |",
         "|---|---|---|---|",

@@ -864,6 +864,23 @@ def test_each_row_says_at_which_scale_it_was_measured(board):
     assert "| test | 3 | 64px from 72 | " in text  # the few-shot table's row
 
 
+def test_compare_pairs_runs_of_different_lengths_on_the_seeds_both_played(board, capsys):
+    a = hand_scored()  # seeds 500 and 501 of every task
+    b = results(agent="demo", episodes=1)  # seed 500 only, every score 0
+    for name in HAND_SCORES:
+        eps = [episode(name, 500, 0.0)]
+        b["tasks"][name] = {"episodes": eps, "mean": 0.0, "std": 0.0, "success_any": 0.0}
+    b["aggregates"] = dict.fromkeys(HAND_AGGREGATES, 0.0)
+    path_a, path_b = write(board, a, run="a"), write(board, b, run="b")
+    assert main(["compare", str(path_a), str(path_b), "--root", str(board)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert "On the 12 episodes (task, seed) both played: A played 24, B 12" in lines[2]
+    # A on seed 500 alone: Adroit (100 + 100) / 2, MetaWorld (100 + 100 + 0 + 0 + 0) / 5
+    assert any(line.startswith("| Adroit | 100.0") for line in lines)
+    assert any(line.startswith("| MetaWorld | 40.0") for line in lines)
+    assert any(line.startswith("| DMC | 54.0") for line in lines)  # 90, 80, 50, 30, 20
+
+
 def test_compare_refuses_runs_at_different_scales(board, capsys):
     a = write(board, results(), run="a")  # version 1: 96 px, rendered at 96
     b = write(board, at_scale(results(), 96, 112), run="b")
