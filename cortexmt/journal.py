@@ -44,9 +44,15 @@ class JournalError(RuntimeError):
 class Journal:
     """The finished batches of the run writing ``out``; use as ``with Journal(...).open()``."""
 
+    @staticmethod
+    def path_of(out: str | Path) -> Path:
+        """Where the journal of the run writing ``out`` lies."""
+        out = Path(out)
+        return out.with_name(out.name + SUFFIX)
+
     def __init__(self, out: str | Path, batches: Iterable[Batch]) -> None:
         self.out = Path(out)
-        self.path = self.out.with_name(self.out.name + SUFFIX)
+        self.path = self.path_of(self.out)
         self.batches = [(task, tuple(seeds)) for task, seeds in batches]
         self.done: dict[Batch, list[dict[str, Any]]] = {}
         self._db: sqlite3.Connection | None = None

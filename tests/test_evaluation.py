@@ -304,6 +304,25 @@ def test_resume_keeps_finished_batches(logging_agent, tmp_path, monkeypatch):
     assert [p.name for p in tmp_path.glob("r.json*")] == ["r.json"]
 
 
+def test_ctrl_c_in_the_cli_is_one_line_saying_where_the_batches_are(
+    logging_agent, tmp_path, monkeypatch, capsys
+):
+    from cortexmt.cli.eval import main
+
+    out = tmp_path / "r.json"
+    command = ["--agent", "logging", "--tasks", TASK, "--split", "val", "--episodes", "3"]
+    command += ["--batch-size", "2", "--workers", "1", "--out", str(out)]
+    monkeypatch.setenv("STOP_AT", "402")
+    assert main(command) == 130
+    err = capsys.readouterr().err.splitlines()[-1]
+    assert err == (
+        f"cortexmt-eval: interrupted; the finished batches are kept in {_journal(out)}: "
+        "rerun the same command to go on"
+    )
+    monkeypatch.delenv("STOP_AT")
+    assert main(command) == 0 and logging_agent() == [[400, 401], [402], [402]]
+
+
 def test_a_journal_from_another_run_is_refused(logging_agent, tmp_path, monkeypatch):
     out = tmp_path / "r.json"
     _interrupt(_config(agent="logging", episodes=4), out, monkeypatch)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 from cortexmt.agents import list_agents
 from cortexmt.cli import (
@@ -16,7 +17,7 @@ from cortexmt.cli import (
 )
 from cortexmt.devices import DEVICES_HELP, DeviceError
 from cortexmt.evaluation import BACKENDS, EvalConfig, EvaluationError, evaluate, evaluate_many
-from cortexmt.journal import JournalError
+from cortexmt.journal import Journal, JournalError
 from cortexmt.runfolder import recorded_command
 from cortexmt.sweep import SweepError, read_sweep
 
@@ -167,6 +168,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except RUN_ERRORS as error:
         print(f"cortexmt-eval: {error}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        return _interrupted([out])
     print(results_table(results))
     print(f"\nresults written to {out}")
     return 0
@@ -196,9 +199,20 @@ def _sweep(parser: argparse.ArgumentParser, args: argparse.Namespace, argv: list
     except RUN_ERRORS as error:
         print(f"cortexmt-eval: {error}", file=sys.stderr)
         return 1
+    except KeyboardInterrupt:
+        return _interrupted(outs)
     for out, results in zip(outs, everything, strict=True):
         print(f"{results['agent']} -> {out}\n{results_table(results)}\n")
     return 0
+
+
+def _interrupted(outs: Sequence[str | Path]) -> int:
+    """Ctrl-C: one line saying where the finished batches are, not a traceback; 130, as a
+    shell reports a command stopped by SIGINT."""
+    kept = [str(Journal.path_of(out)) for out in outs if Journal.path_of(out).exists()]
+    where = f"the finished batches are kept in {', '.join(kept)}" if kept else "no batch finished"
+    print(f"cortexmt-eval: interrupted; {where}: rerun the same command to go on", file=sys.stderr)
+    return 130
 
 
 def _without_option(argv: list[str], option: str) -> list[str]:
