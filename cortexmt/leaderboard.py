@@ -537,10 +537,16 @@ def _check_same_seeds(a: Submission, b: Submission, names: Iterable[str]) -> Non
     for name in names:
         seeds = [[e["seed"] for e in s.data["tasks"][name]["episodes"]] for s in (a, b)]
         if seeds[0] != seeds[1]:
-            raise SubmissionError(
-                f"{name}: {a.path} ran seeds {seeds[0]}, {b.path} ran {seeds[1]}; "
-                "a paired comparison needs the same seeds"
-            )
+            raise _other_seeds(name, a, b, seeds)
+
+
+def _other_seeds(
+    name: str, a: Submission, b: Submission, seeds: list[list[int]]
+) -> SubmissionError:
+    return SubmissionError(
+        f"{name}: {a.path} ran seeds {seeds[0]}, {b.path} ran {seeds[1]}; "
+        "a paired comparison needs the same seeds"
+    )
 
 
 def _on_shared_seeds(
@@ -554,10 +560,7 @@ def _on_shared_seeds(
         seeds = [[e["seed"] for e in s.data["tasks"][name]["episodes"]] for s in (a, b)]
         kept[name] = set(seeds[0]) & set(seeds[1])
         if not kept[name]:
-            raise SubmissionError(
-                f"{name}: {a.path} ran seeds {seeds[0]}, {b.path} ran {seeds[1]}; "
-                "a paired comparison needs the same seeds"
-            )
+            raise _other_seeds(name, a, b, seeds)
     counts = [sum(len(s.data["tasks"][n]["episodes"]) for n in names) for s in (a, b)]
     common = sum(len(seeds) for seeds in kept.values())
     if counts == [common, common]:

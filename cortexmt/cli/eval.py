@@ -209,7 +209,7 @@ def _sweep(parser: argparse.ArgumentParser, args: argparse.Namespace, argv: list
 def _interrupted(outs: Sequence[str | Path]) -> int:
     """Ctrl-C: one line saying where the finished batches are, not a traceback; 130, as a
     shell reports a command stopped by SIGINT."""
-    kept = [str(Journal.path_of(out)) for out in outs if Journal.path_of(out).exists()]
+    kept = [str(path) for path in map(Journal.path_of, outs) if path.exists()]
     where = f"the finished batches are kept in {', '.join(kept)}" if kept else "no batch finished"
     print(f"cortexmt-eval: interrupted; {where}: rerun the same command to go on", file=sys.stderr)
     return 130
