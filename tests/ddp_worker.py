@@ -50,7 +50,7 @@ def prepare(setattr_, losses: Path | None, fail: str | None = None) -> None:
     small = encoders.make_encoder
     setattr_(training, "make_encoder", lambda name: small("small-test", pretrained=False))
 
-    def validate(agent, checkpoint, tasks, episodes, out, observation):
+    def validate(agent, checkpoint, tasks, episodes, out, observation, threads=None):
         rank = os.environ.get("RANK", "0")
         (out.parent / f"validated-by-rank{rank}-{out.stem}").touch()
         return {"tasks": {"t": {"mean": float(out.stem[-3:])}}}

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -165,7 +167,7 @@ def test_run_keeps_the_best_validated_epoch_and_exports_a_model_card(
     monkeypatch.setattr(
         training,
         "score_on_validation_seeds",
-        lambda agent, checkpoint, tasks, episodes, out, observation: {
+        lambda agent, checkpoint, tasks, episodes, out, observation, threads=None: {
             "tasks": {"t": {"mean": scores[int(out.stem[-3:])]}}
         },
     )
@@ -189,6 +191,49 @@ def test_run_keeps_the_best_validated_epoch_and_exports_a_model_card(
     )
 
 
+def test_a_run_at_set_threads_computes_validates_and_records_at_them(
+    data, small_encoder, tmp_path, monkeypatch
+):
+    """``--threads``: a run sharing the machine validates at its threads, and its
+    checkpoints say so (a default run's records stay as they were)."""
+    import json
+
+    from safetensors import safe_open
+
+    from cortexmt.policies.adapters import training_adapters as training
+    from cortexmt.policies.imitation.distributed import Runtime
+
+    seen = []
+
+    def validate(agent, checkpoint, tasks, episodes, out, observation, threads=None):
+        seen.append(threads)
+        return {"tasks": {"t": {"mean": 1.0}}}
+
+    monkeypatch.setattr(training, "score_on_validation_seeds", validate)
+    runtime = Runtime(threads=1)
+    best = training.train_adapters(
+        config(epochs=2), data, tmp_path / "run", False, small_encoder, runtime=runtime
+    )
+    assert seen == [1]
+    with safe_open(str(best), "pt") as f:
+        assert json.loads(f.metadata()["extra"])["runtime"]["threads"] == 1
+    assert "threads" not in Runtime().record()
+
+
+def test_starting_at_set_threads_sets_torch_and_the_processes_it_spawns(monkeypatch):
+    from cortexmt.policies.imitation.distributed import start
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "2")  # both restored after the test
+    monkeypatch.delenv("MKL_NUM_THREADS", raising=False)
+    before = torch.get_num_threads()
+    try:
+        runtime = start("cpu", threads=1)
+        assert torch.get_num_threads() == 1 and runtime.threads == 1
+        assert os.environ["OMP_NUM_THREADS"] == "1"
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_a_validation_interrupted_by_a_crash_is_done_on_resume(
     data, small_encoder, tmp_path, monkeypatch
 ):
@@ -197,7 +242,7 @@ def test_a_validation_interrupted_by_a_crash_is_done_on_resume(
 
     calls = []
 
-    def validate(agent, checkpoint, tasks, episodes, out, observation):
+    def validate(agent, checkpoint, tasks, episodes, out, observation, threads=None):
         calls.append(out.name)
         if len(calls) == 1:
             raise KeyboardInterrupt  # the machine goes away mid-validation

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -63,7 +65,8 @@ def test_checkpoint_round_trip_and_encoder_check(data, small_encoder, tmp_path):
         load_policy(path, AdaptersPolicy, encoder=other)
 
 
-def test_a_validation_records_the_eval_command_that_reproduces_it(tmp_path, monkeypatch):
+@pytest.mark.parametrize("threads", [None, 1])
+def test_a_validation_records_the_eval_command_that_reproduces_it(tmp_path, monkeypatch, threads):
     import shlex
 
     import cortexmt.cli.eval as eval_cli
@@ -81,9 +84,12 @@ def test_a_validation_records_the_eval_command_that_reproduces_it(tmp_path, monk
     monkeypatch.setattr(eval_cli, "results_table", lambda results: "")
     out = tmp_path / "val epoch002.json"  # a space, which the command must quote
     scale = ObservationConfig(64, 72)  # the training data's, which validation plays at
-    score_on_validation_seeds("adapters", tmp_path / "e.safetensors", TASKS, 5, out, scale)
+    score_on_validation_seeds("adapters", tmp_path / "e.safetensors", TASKS, 5, out, scale, threads)
     recorded = seen[0][0].command
     assert recorded.startswith("cortexmt-eval ") and seen[0][0].observation == scale
+    # A run given its threads validates on one worker at them; else on two at the default.
+    expected = (1, 1) if threads else (None, min(2, os.cpu_count()))
+    assert (seen[0][0].threads, seen[0][0].workers) == expected
     assert eval_cli.main(shlex.split(recorded)[1:]) == 0
     assert seen[1] == seen[0]  # the same configuration, command included, and output
 
@@ -97,6 +103,7 @@ def test_a_validation_records_the_eval_command_that_reproduces_it(tmp_path, monk
         (["--middle-lr", "inf"], "middle_lr must be a finite number > 0, got inf"),
         (["--agent", "single-task-cls", "--lr", "-1"], "lr must be a finite number > 0"),
         (["--tasks", "metaworld-hamer"], "unknown CortexMT task 'metaworld-hamer'"),
+        (["--threads", "0"], "--threads must be a whole number >= 1, got 0"),
     ],
 )
 def test_training_cli_refuses_bad_numbers_and_task_names_before_reading_data(

@@ -129,6 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="under torchrun: seconds a step's collective waits for the other processes "
         "before the run stops (default 600)",
     )
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="math threads of the run's steps, cached encoder outputs and validation (one "
+        "worker at this many): a run sharing the machine with another, e.g. 1 each of two "
+        "runs on 2 cores (default: torch's own count, validation on two workers)",
+    )
     parser.add_argument("--workdir", type=Path, default=None)
     parser.add_argument("--export", type=Path, default=None, help="copy the best checkpoint here")
     return parser
@@ -182,12 +190,15 @@ def _runtime(parser: argparse.ArgumentParser, args: argparse.Namespace):
         parser.error(f"--agent {args.agent} trains in one process: run it without torchrun")
     if args.dist_timeout is not None and not args.dist_timeout > 0:
         parser.error(f"--dist-timeout must be a number of seconds > 0, got {args.dist_timeout}")
+    if args.threads is not None and args.threads < 1:
+        parser.error(f"--threads must be a whole number >= 1, got {args.threads}")
     try:
         device = distributed.resolve_device(args.device, local_rank, processes)
         distributed.check_amp(args.amp, device)
     except ValueError as error:
         parser.error(str(error))
-    return distributed.start(device, args.amp, args.dist_timeout or distributed.STEP_TIMEOUT)
+    timeout = args.dist_timeout or distributed.STEP_TIMEOUT
+    return distributed.start(device, args.amp, timeout, args.threads)
 
 
 def _run(args, argv, config, observation, workdir: Path, runtime) -> int:

@@ -329,6 +329,7 @@ def _validate_if_due(trainer: AdaptersTrainer, row: dict) -> dict:
         config.val_episodes,
         trainer.workdir / f"val-epoch{epoch:03d}.json",
         trainer.data.observation,
+        trainer.runtime.threads,
     )
     row = {**row, "val_tasks_avg": round(tasks_mean(results), 3)}
     run_log(trainer.workdir).add(row)

@@ -43,6 +43,9 @@ class Runtime:
     world_size: int = 1
     #: The group rank 0's solo work is waited for on (``None`` in a single process).
     waits: object = field(default=None, compare=False, repr=False)
+    #: Math threads the run computes and validates at (``--threads``: a run sharing the
+    #: machine with another); ``None``: torch's default, validation on two workers.
+    threads: int | None = None
 
     @property
     def is_main(self) -> bool:
@@ -55,7 +58,8 @@ class Runtime:
 
     def record(self) -> dict:
         """What checkpoints and model cards say about where the run computed."""
-        return {"device": self.device, "amp": self.amp, "processes": self.world_size}
+        record = {"device": self.device, "amp": self.amp, "processes": self.world_size}
+        return record | ({"threads": self.threads} if self.threads is not None else {})
 
     def check_global_batch(self, batch_size: int) -> None:
         """Equal shares, so that every rank's share of the BatchNorm gather is the same size
@@ -222,20 +226,27 @@ def launched_processes() -> tuple[int, int, int]:
     return int(env.get("RANK", 0)), int(env.get("LOCAL_RANK", 0)), int(env.get("WORLD_SIZE", 1))
 
 
-def start(device: str, amp: str | None = None, timeout: float = STEP_TIMEOUT) -> Runtime:
+def start(
+    device: str, amp: str | None = None, timeout: float = STEP_TIMEOUT, threads: int | None = None
+) -> Runtime:
     """This process's :class:`Runtime`; under ``torchrun`` with several processes, joins
     the process group (gloo on the CPU, nccl on GPUs) with ``timeout`` seconds for a
     collective, and a second, gloo group for waiting on rank 0 (:data:`LONG_WAIT`).
-    ``device`` comes from :func:`resolve_device`."""
+    ``device`` comes from :func:`resolve_device`; ``threads``, when given, becomes the math
+    libraries' thread count of this process (and of what it spawns)."""
+    if threads is not None:
+        from cortexmt.workers import share_cores
+
+        share_cores(threads, exact=True)
     rank, _, world_size = launched_processes()
     if world_size == 1:
-        return Runtime(device, amp)
+        return Runtime(device, amp, threads=threads)
     backend = "nccl" if device.startswith("cuda") else "gloo"
     if backend == "nccl":
         torch.cuda.set_device(torch.device(device))
     torch.distributed.init_process_group(backend, timeout=timedelta(seconds=timeout))
     waits = torch.distributed.new_group(backend="gloo", timeout=LONG_WAIT)
-    return Runtime(device, amp, rank, world_size, waits)
+    return Runtime(device, amp, rank, world_size, waits, threads)
 
 
 def stop(runtime: Runtime) -> None:

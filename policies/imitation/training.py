@@ -137,17 +137,22 @@ def score_on_validation_seeds(
     episodes: int,
     out: Path,
     observation: ObservationConfig,
+    threads: int | None = None,
 ) -> dict:
     """Scores ``checkpoint`` on validation seeds through the harness (journalled, resumable),
     at the ``observation`` scale it was trained at; the results file records the
-    ``cortexmt-eval`` command that reproduces it."""
+    ``cortexmt-eval`` command that reproduces it. ``threads`` (a run's ``--threads``, keeping
+    to its share of the machine): one worker at that many threads, which plays the episodes
+    any worker count plays at them."""
     from cortexmt.evaluation import EvalConfig, evaluate
 
-    # Training waits for validation, so its workers may take every core.
-    workers = min(2, os.cpu_count() or 1)
+    # Training waits for validation, so its workers may take every core it was given.
+    workers = 1 if threads is not None else min(2, os.cpu_count() or 1)
     arguments = ["--agent", agent, "--checkpoint", str(checkpoint), "--tasks", *tasks]
     arguments += ["--split", "val", "--episodes", str(episodes), "--batch-size", str(episodes)]
-    arguments += [*observation.command_line(), "--workers", str(workers), "--out", str(out)]
+    arguments += [*observation.command_line(), "--workers", str(workers)]
+    arguments += ["--threads", str(threads)] if threads is not None else []
+    arguments += ["--out", str(out)]
     eval_config = EvalConfig(
         agent=agent,
         tasks=tuple(tasks),
@@ -156,6 +161,7 @@ def score_on_validation_seeds(
         checkpoint=str(checkpoint),
         batch_size=episodes,
         workers=workers,
+        threads=threads,
         observation=observation,
         command=recorded_command("cortexmt-eval", arguments),
     )

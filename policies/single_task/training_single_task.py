@@ -115,6 +115,7 @@ def run_single_task(
         config.val_episodes,
         workdir / "val.json",
         data.observation,
+        runtime.threads,
     )
     row = {
         "epoch": config.epochs,
