@@ -439,7 +439,8 @@ def _prepare(config: EvalConfig, out: Path, journal: Journal, agent: Agent | Non
     journal.resume(config.fingerprint(checkpoint))
     # In-process batches reuse this instance.
     keep_agent(agent, config.agent, config.checkpoint, config.agent_options, here)
-    adaptation, adaptations = _adapt(config, agent, out)
+    with torch_threads(config.threads):  # its math depends on the threads, like the episodes'
+        adaptation, adaptations = _adapt(config, agent, out)
     return _Run(config, out, journal, agent, checkpoint, adaptation, adaptations)
 
 

@@ -135,6 +135,33 @@ def test_fewshot_evaluation_adapts_once_and_records_the_embedding(
         )
 
 
+def test_fewshot_adaptation_computes_at_the_runs_threads(small_encoder, tmp_path, monkeypatch):
+    """``--threads`` holds for the adaptation as for the episodes: the adapted embedding,
+    like the episodes, depends on the thread count, so a run at 1 thread adapts at 1."""
+    import torch
+
+    from cortexmt import fewshot
+    from cortexmt.evaluation import EvalConfig, evaluate
+
+    seen = []
+
+    def prepare(agent, tasks, *args):
+        seen.append(torch.get_num_threads())
+        return {}
+
+    monkeypatch.setattr(fewshot, "prepare", prepare)
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        config = EvalConfig(
+            agent="random", tasks=("metaworld-door-open",), episodes=1, fewshot_demos=2, threads=1
+        )
+        evaluate(config, tmp_path / "few.json", progress=False)
+        assert seen == [1] and torch.get_num_threads() == 2  # and back after the run
+    finally:
+        torch.set_num_threads(before)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("agent", ["adapters", "single-task-cls"])
 def test_frozen_encoder_agents_run_in_the_harness(agent, tmp_path):
