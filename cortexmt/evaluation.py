@@ -303,7 +303,8 @@ def _played(
 
 @contextmanager
 def torch_threads(threads: int | None):
-    """In-process batches at ``threads`` torch threads (unchanged when ``None``)."""
+    """This process's math (its batches, a few-shot adaptation) at ``threads`` torch
+    threads (unchanged when ``None``)."""
     torch = sys.modules.get("torch") if threads is not None else None
     if torch is None:
         yield

@@ -533,9 +533,13 @@ def paired_difference(
     return mean_and_standard_error(differences)
 
 
+def _episode_seeds(s: Submission, name: str) -> list[int]:
+    return [e["seed"] for e in s.data["tasks"][name]["episodes"]]
+
+
 def _check_same_seeds(a: Submission, b: Submission, names: Iterable[str]) -> None:
     for name in names:
-        seeds = [[e["seed"] for e in s.data["tasks"][name]["episodes"]] for s in (a, b)]
+        seeds = [_episode_seeds(s, name) for s in (a, b)]
         if seeds[0] != seeds[1]:
             raise _other_seeds(name, a, b, seeds)
 
@@ -557,7 +561,7 @@ def _on_shared_seeds(
     leaves some out; refuses a task on which they share no seed."""
     kept: dict[str, set[int]] = {}
     for name in names:
-        seeds = [[e["seed"] for e in s.data["tasks"][name]["episodes"]] for s in (a, b)]
+        seeds = [_episode_seeds(s, name) for s in (a, b)]
         kept[name] = set(seeds[0]) & set(seeds[1])
         if not kept[name]:
             raise _other_seeds(name, a, b, seeds)

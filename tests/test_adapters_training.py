@@ -191,7 +191,7 @@ def test_run_keeps_the_best_validated_epoch_and_exports_a_model_card(
     )
 
 
-def test_a_run_at_set_threads_computes_validates_and_records_at_them(
+def test_a_run_at_set_threads_validates_and_records_at_them(
     data, small_encoder, tmp_path, monkeypatch
 ):
     """``--threads``: a run sharing the machine validates at its threads, and its
