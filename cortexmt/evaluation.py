@@ -167,6 +167,13 @@ class EvalConfig:
             shared["cpu"] = cpu()
         return {**shared, "commit": git_commit()}
 
+    def adaptation_fingerprint(self, checkpoint: dict[str, Any] | None = None) -> dict[str, Any]:
+        """What a saved few-shot adaptation must share with the run reusing it: the run's
+        :meth:`fingerprint` less the plan of its episodes (each task's adaptation is its own,
+        made from its demos before any episode is played)."""
+        episode_plan = ("tasks", "split", "episodes", "batch_size")
+        return {k: v for k, v in self.fingerprint(checkpoint).items() if k not in episode_plan}
+
     def threads_per_process(self) -> int:
         """``threads``, else the cores shared among the workers, or fewer if the user set
         fewer (``OMP_NUM_THREADS``); a Ray actor's 1. A larger value the user set is not
@@ -441,7 +448,7 @@ def _prepare(config: EvalConfig, out: Path, journal: Journal, agent: Agent | Non
     # In-process batches reuse this instance.
     keep_agent(agent, config.agent, config.checkpoint, config.agent_options, here)
     with torch_threads(config.threads):  # its math depends on the threads, like the episodes'
-        adaptation, adaptations = _adapt(config, agent, out)
+        adaptation, adaptations = _adapt(config, agent, out, checkpoint)
     return _Run(config, out, journal, agent, checkpoint, adaptation, adaptations)
 
 
@@ -458,13 +465,16 @@ def _finish(run: _Run, played_on: dict[str, Any], keep: bool) -> dict[str, Any]:
     return results
 
 
-def _adapt(config: EvalConfig, agent: Agent, out: Path) -> tuple[dict | None, dict[str, str]]:
+def _adapt(
+    config: EvalConfig, agent: Agent, out: Path, checkpoint: dict[str, Any] | None
+) -> tuple[dict | None, dict[str, str]]:
     """Few-shot setting: the adaptation's record for the results, and each adapted task's
     file; ``(None, {})`` outside it."""
     if not config.fewshot_demos:
         return None, {}
+    made_by = config.adaptation_fingerprint(checkpoint)
     records = fewshot.prepare(
-        agent, config.tasks, config.fewshot_demos, config.adapt, out, config.observation
+        agent, config.tasks, config.fewshot_demos, config.adapt, out, made_by, config.observation
     )
     adaptation = {"method": config.adapt, "demos": config.fewshot_demos, "tasks": records}
     files = {task: str(fewshot.adaptation_dir(out) / f"{task}.safetensors") for task in records}

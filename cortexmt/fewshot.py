@@ -4,8 +4,10 @@ The harness owns an adaptation. Before any episode of an unseen task, the agent 
 from the first ``demos`` demonstrations of the task's dataset (seeds below the validation
 and test seeds) and returns arrays (made once, :func:`prepare`). They are written next to
 the results (``<out>.adapted/<task>.safetensors``, atomically), so a resumed run reuses
-them, and recorded in the results: the arrays themselves when small (a task embedding),
-their digest always, and the time taken (recorded once). Whichever process plays the task
+them, with the run they belong to (``made-by.json``: weights, commit, CPU, threads, method
+and demos), so that no other run reuses them; and they are recorded in the results: the
+arrays themselves when small (a task embedding), their digest always, and the time taken
+(recorded once). Whichever process plays the task
 hands the file to its agent once (:func:`apply`).
 """
 
@@ -23,9 +25,17 @@ import numpy as np
 from cortexmt.agents import Agent, TaskInfo
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import DEFAULT_OBSERVATION, ObservationConfig
+from cortexmt.journal import differences
 
 #: Adaptations up to this many numbers are written into the results file itself.
 INLINE_LIMIT = 4096
+
+#: Beside the adaptation files: the fingerprint of the run that made them.
+MADE_BY = "made-by.json"
+
+
+class AdaptationError(ValueError):
+    """Saved adaptations this run may not reuse: another run's, or of no known run."""
 
 
 def adaptation_dir(out: Path) -> Path:
@@ -55,12 +65,14 @@ def prepare(
     count: int,
     method: str,
     out: Path,
+    made_by: dict[str, Any],
     observation: ObservationConfig = DEFAULT_OBSERVATION,
 ) -> dict[str, dict[str, Any]]:
-    """Adapts to every task from its demos at ``observation`` (or reuses a saved
-    adaptation); returns the records by task."""
+    """Adapts to every task from its demos at ``observation`` (or reuses the adaptation this
+    run saved, ``made_by`` being the run's fingerprint); returns the records by task."""
     from safetensors.numpy import load_file
 
+    claim_folder(adaptation_dir(out), made_by)
     records = {}
     for task in tasks:
         info = TaskInfo.of(task)
@@ -74,6 +86,33 @@ def prepare(
             write_adaptation(path, state, time.perf_counter() - start, seeds, method)
         records[task] = record(path, load_file(path))
     return records
+
+
+def claim_folder(folder: Path, made_by: dict[str, Any]) -> None:
+    """Refuses a folder of another run's adaptations (a results file deleted and its run
+    started again on other weights, say): their arrays would be played as this run's, with
+    nothing in the results to tell. An empty or new folder is given this run's record."""
+    record = folder / MADE_BY
+    current = json.loads(json.dumps(made_by))  # tuples read back as lists
+    if record.exists():
+        try:
+            stored = json.loads(record.read_text())
+        except ValueError:
+            raise AdaptationError(f"{record}: not JSON; delete {folder} to adapt again") from None
+        if stored != current:
+            raise AdaptationError(
+                f"{folder} holds another run's adaptations ("
+                f"{differences(stored, current, MADE_BY)}); delete it or choose another --out"
+            )
+        return
+    saved = [p for p in folder.glob("*.safetensors") if not p.name.startswith(".")]
+    if saved:  # written before the folder recorded its run
+        raise AdaptationError(
+            f"{folder}: {len(saved)} saved adaptations and no {MADE_BY} saying which run made "
+            "them; delete the folder to adapt again"
+        )
+    text = json.dumps(current, indent=1, sort_keys=True) + "\n"
+    write_atomically(record, lambda temporary: Path(temporary).write_text(text))
 
 
 #: The one metadata entry of an adaptation file (JSON): safetensors writes several entries

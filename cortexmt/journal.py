@@ -144,8 +144,9 @@ class Journal:
             raise JournalError(f"{self.path}: {len(rows)} run headers; delete it to start over")
         stored = self._parsed("the run header", rows[0][0])
         if stored != current:
+            differing = differences(stored, current, "the journal")
             raise JournalError(
-                f"{self.path} belongs to a different run ({_differences(stored, current)}); "
+                f"{self.path} belongs to a different run ({differing}); "
                 "delete it or choose another --out"
             )
 
@@ -191,10 +192,11 @@ def _inode(path: Path) -> tuple[int, int] | None:
     return stat.st_dev, stat.st_ino
 
 
-def _differences(stored: dict[str, Any], current: dict[str, Any]) -> str:
+def differences(stored: dict[str, Any], current: dict[str, Any], kept_in: str) -> str:
+    """Where a recorded fingerprint and this run's differ, key by key."""
     keys = sorted(k for k in stored.keys() | current.keys() if stored.get(k) != current.get(k))
     return "; ".join(
-        f"{key} {stored.get(key)!r} in the journal, {current.get(key)!r} now" for key in keys
+        f"{key} {stored.get(key)!r} in {kept_in}, {current.get(key)!r} now" for key in keys
     )
 
 

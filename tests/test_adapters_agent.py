@@ -123,16 +123,50 @@ def test_fewshot_evaluation_adapts_once_and_records_the_embedding(
         agent_options=(("search_steps", "3"),),
     )
     out = tmp_path / "few.json"
-    first = fewshot.prepare(AdaptersAgent(str(path), search_steps=3), [task], 2, "te-search", out)
+    made_by = config.adaptation_fingerprint()
+    agent = AdaptersAgent(str(path), search_steps=3)
+    first = fewshot.prepare(agent, [task], 2, "te-search", out, made_by)
     assert first[task]["demo_seeds"] == [0, 1] and len(first[task]["state"]["embedding"]) == 8
     results = evaluate(config, out, progress=False)
     assert adapted == [task]  # prepared once; the run reused the saved adaptation
     assert results["adaptation"]["tasks"][task]["state"] == first[task]["state"]
     assert results["adaptation"]["demos"] == 2
     with pytest.raises(ValueError, match="known task"):
-        fewshot.prepare(
-            AdaptersAgent(str(path)), ["metaworld-hammer"], 2, "te-search", tmp_path / "k.json"
-        )
+        fewshot.prepare(agent, ["metaworld-hammer"], 2, "te-search", tmp_path / "k.json", made_by)
+    # The results deleted and the run started again on other weights: the saved embedding
+    # was adapted for the first weights, and is refused rather than played with these.
+    out.unlink()
+    torch.manual_seed(1)
+    other = AdaptersPolicy(AdaptersConfig(encoder="small-test", embedding_dim=8), small_encoder)
+    config = dataclasses.replace(
+        config, checkpoint=str(save_policy(tmp_path / "q.safetensors", other))
+    )
+    with pytest.raises(fewshot.AdaptationError, match="another run's adaptations .*checkpoint"):
+        evaluate(config, out, progress=False)
+    assert adapted == [task] and not out.exists()
+
+
+def test_a_folder_of_adaptations_is_reused_only_by_the_run_that_made_it(tmp_path):
+    """Its ``made-by.json`` is written before its first file; a folder of files without one
+    (from before it was recorded) is refused too, never trusted."""
+    from cortexmt import fewshot
+
+    folder = tmp_path / "few.json.adapted"
+    run = {"commit": "abc", "threads": 1, "fewshot": {"demos": 5, "adapt": "te-search"}}
+    fewshot.claim_folder(folder, run)
+    fewshot.claim_folder(folder, run)  # the same run, resumed
+    with pytest.raises(fewshot.AdaptationError, match="threads 1 in made-by.json, 2 now"):
+        fewshot.claim_folder(folder, {**run, "threads": 2})
+    (folder / fewshot.MADE_BY).write_text("{")
+    with pytest.raises(fewshot.AdaptationError, match="not JSON"):
+        fewshot.claim_folder(folder, run)
+    (folder / fewshot.MADE_BY).unlink()
+    (folder / ".x.tmp.safetensors").write_bytes(b"")  # a temporary a kill left
+    fewshot.claim_folder(folder, run)
+    (folder / fewshot.MADE_BY).unlink()
+    (folder / "metaworld-door-open.safetensors").write_bytes(b"")
+    with pytest.raises(fewshot.AdaptationError, match="1 saved adaptations and no made-by"):
+        fewshot.claim_folder(folder, run)
 
 
 def test_fewshot_adaptation_computes_at_the_runs_threads(small_encoder, tmp_path, monkeypatch):
