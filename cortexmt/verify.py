@@ -17,6 +17,13 @@ exactly only if all of these do, and two of them are easy to miss:
 What verify cannot hold fixed is said in its report: the code (this checkout against the
 recorded commit) and the CPU. It refuses, rather than replaying, when the weights' hash or
 the simulators' pinned versions differ, since no equality would be expected then.
+
+A run played on another CPU (or torch build) cannot replay bit for bit: the kernels round
+differently and a closed-loop episode carries that to another return. ``statistical`` checks
+it as far as that allows: the replayed episodes are other draws of the same episodes, so
+their scores, paired seed by seed with the recorded ones, must differ by no more than chance
+(:data:`CONSISTENT_WITHIN` paired standard errors). That catches a shifted result (scores
+edited or from other weights or code), not one edited episode among many.
 """
 
 from __future__ import annotations
@@ -51,6 +58,7 @@ from cortexmt.evaluation import (
     torch_threads,
 )
 from cortexmt.leaderboard import migrated, observation_of, read_json
+from cortexmt.metrics import mean_and_standard_error
 from cortexmt.provenance import CPU_FIELDS, cpu, git_commit
 
 #: The packages whose versions define the benchmark's physics and rendering (pyproject.toml
@@ -60,6 +68,9 @@ SIMULATORS = ("mujoco", "metaworld", "dm-control", "gymnasium-robotics", "gymnas
 PROJECT = Path(__file__).resolve().parent.parent
 #: How the harness's own command line appears in a results file.
 HARNESS = "cortexmt-eval"
+#: A statistical verification passes when the mean of the replayed - recorded scores lies
+#: within this many paired standard errors of 0 (an honest run fails 0.3 % of the time).
+CONSISTENT_WITHIN = 3.0
 
 
 class VerifyError(RuntimeError):
@@ -93,10 +104,30 @@ class Verification:
     #: Tasks whose adaptation, made again, did not give the recorded file (its hash).
     adaptation_mismatches: dict[str, str] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    #: Compared as paired samples (:data:`CONSISTENT_WITHIN`), not bit for bit.
+    statistical: bool = False
 
     @property
     def ok(self) -> bool:
-        return not self.adaptation_mismatches and all(e.equal for e in self.episodes)
+        if self.adaptation_mismatches:
+            return False
+        if not self.statistical:
+            return all(e.equal for e in self.episodes)
+        by_task = self._score_differences()
+        if not any(any(d) for d in by_task.values()):
+            return True  # every score as recorded (returns may differ by rounding)
+        mean, error = mean_and_standard_error(by_task)
+        if not error:  # no spread to judge a difference by (or one episode of a task)
+            return False
+        return abs(mean) <= CONSISTENT_WITHIN * error
+
+    def _score_differences(self) -> dict[str, list[float]]:
+        """Replayed - recorded score of each replayed episode, by task."""
+        by_task: dict[str, list[float]] = {}
+        for e in self.episodes:
+            if e.replayed is not None:
+                by_task.setdefault(e.task, []).append(e.replayed["score"] - e.recorded["score"])
+        return by_task
 
     def report(self) -> str:
         lines = [
@@ -111,10 +142,19 @@ class Verification:
     def _summary(self) -> str:
         equal = sum(e.equal for e in self.episodes)
         chosen = sum(e.chosen for e in self.episodes)
-        verdict = "all equal" if self.ok else "MISMATCH"
-        return (
-            f"{verdict}: {equal} of {len(self.episodes)} replayed episodes equal ({chosen} chosen, "
+        counts = (
+            f"{equal} of {len(self.episodes)} replayed episodes equal ({chosen} chosen, "
             f"the rest their batchmates in batches of {self.batch_size})"
+        )
+        if not self.statistical:
+            return f"{'all equal' if self.ok else 'MISMATCH'}: {counts}"
+        mean, error = mean_and_standard_error(self._score_differences())
+        spread = f" ± {error:.2f}" if error is not None else " (a task has 1 episode: no error)"
+        verdict = "consistent" if self.ok else "INCONSISTENT"
+        return (
+            f"{verdict}: replayed - recorded score {mean:+.2f}{spread}, mean over tasks with its "
+            f"paired standard error (consistent: every score equal, or the mean within "
+            f"{CONSISTENT_WITHIN:g} paired errors of 0); {counts}"
         )
 
     def _explanation(self) -> list[str]:
@@ -124,6 +164,13 @@ class Verification:
             f"adaptation of {task} differs: {why} (its episodes were not replayed)"
             for task, why in self.adaptation_mismatches.items()
         ]
+        if self.statistical:
+            return [
+                *lines,
+                "Replayed with the recorded configuration on the pinned simulators: the recorded "
+                "scores are further from these than another CPU's rounding explains, so they "
+                "were not produced by this configuration (or by other code; see the notes above).",
+            ]
         for e in self.episodes:
             if e.replayed is not None and not e.equal:
                 lines.append(
@@ -405,13 +452,16 @@ def verify(
     checkpoint: Path | None = None,
     say: Callable[[str], None] = lambda line: print(line, file=sys.stderr),
     workers: int = 1,
+    statistical: bool = False,
 ) -> Verification:
     """Replays ``per_task`` episodes of each task of the results file at ``path`` (with the
     rest of their batches) and compares them with the file; raises :class:`VerifyError`
     where the replay cannot be the run's (weights, simulators, an unknown batch size).
     ``checkpoint``: the recorded weights found elsewhere (a file since replaced at the
     recorded path, say), held to the same hash. ``workers``: processes replaying batches at
-    once, each loading the weights checked here and playing at the run's threads."""
+    once, each loading the weights checked here and playing at the run's threads.
+    ``statistical``: a run of another CPU is replayed and compared as paired samples, not
+    refused (see the module's docstring)."""
     if per_task < 1:
         raise ValueError(f"episodes per task must be >= 1, got {per_task}")
     seed = random.SystemRandom().randrange(2**32) if seed is None else seed
@@ -423,10 +473,12 @@ def verify(
     notes.append(_provenance_note(data))
     chosen = choose_episodes(data, per_task, seed)
     batches = batches_to_replay(config, chosen)
-    result = Verification(path, seed, per_task, config.batch_size, notes=notes)
+    result = Verification(
+        path, seed, per_task, config.batch_size, notes=notes, statistical=statistical
+    )
     say(f"verify: --seed {seed}; {len(batches)} batches to replay")
     agent = load_checked_agent(config, data)
-    notes.append(check_cpu(data["hardware"]))  # torch is loaded now, where the agent uses it
+    notes.append(check_cpu(data["hardware"], statistical))  # torch is loaded now, if used
     with tempfile.TemporaryDirectory(prefix="cortexmt-verify-") as scratch:
         adaptations = adaptation_files(data, agent, config, Path(scratch), result, say)
         playable = [b for b in batches if b[0] not in result.adaptation_mismatches]
@@ -474,12 +526,12 @@ def _cpu_text(description: dict[str, Any]) -> str:
     return " / ".join(str(description[k]) for k in CPU_FIELDS if k in description) or "unknown"
 
 
-def check_cpu(hardware: dict[str, Any]) -> str:
+def check_cpu(hardware: dict[str, Any], statistical: bool = False) -> str:
     """Refuses a file played on another CPU than this one (vendor, model, torch's instruction
-    set) or by another torch build (:func:`cortexmt.provenance.cpu`): the same torch
-    computation rounds differently there, so its episodes cannot be replayed bit for bit.
-    Returns a note; for files that do not record their CPU (written before the harness
-    recorded it), that the replay holds only on a CPU like the run's."""
+    set) or by another torch build (:func:`cortexmt.provenance.cpu`), unless ``statistical``:
+    the same torch computation rounds differently there, so its episodes cannot be replayed
+    bit for bit. Returns a note; for files that do not record their CPU (written before the
+    harness recorded it), that the replay holds only on a CPU like the run's."""
     here = cpu()
     recorded = {k: hardware[k] for k in CPU_FIELDS if k in hardware}
     if not recorded:
@@ -489,12 +541,17 @@ def check_cpu(hardware: dict[str, Any]) -> str:
             "may be the CPU's (leaderboard/verification/README.md)"
         )
     differ = {k: v for k, v in recorded.items() if k in here and here[k] != v}
+    if differ and statistical:
+        return (
+            f"CPU: played on {_cpu_text(recorded)}, here {_cpu_text(here)}: compared as paired "
+            "samples, not bit for bit"
+        )
     if differ:
         raise VerifyError(
             f"the run was played on another CPU or torch build ({_cpu_text(recorded)}; here "
             f"{_cpu_text(here)}): torch's float kernels round differently there, and an "
             "episode carries that to another return, so it cannot be replayed bit for bit "
-            "here; verify it on a machine with the run's CPU"
+            "here; verify it on a machine with the run's CPU, or with --statistical"
         )
     return f"CPU: {_cpu_text(recorded)} (as recorded)"
 
@@ -507,7 +564,8 @@ def adaptation_files(
 ) -> dict[str, str]:
     """Each adapted task's adaptation file, as the run played it: rebuilt from the state the
     results file holds where that gives the recorded file (its SHA-256), else adapted again
-    from the same demos (it must give the recorded file). Mismatches go to ``result``."""
+    from the same demos (it must give the recorded file, but for a statistical verification).
+    Mismatches go to ``result``."""
     adaptation = data.get("adaptation")
     if adaptation is None:
         return {}
@@ -519,13 +577,19 @@ def adaptation_files(
             result.notes.append(f"{task}: adaptation from the results file's state")
         else:
             say(f"verify: adapting to {task} again from its {adaptation['demos']} demos")
-            if not _adapt_again(agent, task, adaptation, writers, config, path):
+            if _adapt_again(agent, task, adaptation, writers, config, path):
+                result.notes.append(f"{task}: adapted again, the recorded file's hash")
+            elif result.statistical:  # another CPU's adaptation: part of what is compared
+                result.notes.append(
+                    f"{task}: adapted again, other arrays than the recorded file; its "
+                    "episodes are played with them"
+                )
+            else:
                 result.adaptation_mismatches[task] = (
                     f"adapted again from demos {record['demo_seeds']}, it gives other arrays "
                     f"than the recorded file {record['sha256']}"
                 )
                 continue
-            result.notes.append(f"{task}: adapted again, the recorded file's hash")
         files[task] = str(path)
     return files
 

@@ -285,6 +285,40 @@ def test_a_run_records_its_torch_build_and_another_build_is_refused(tmp_path, ca
     assert code == 1 and out == "" and "2.14.1+cpu; here " in err
 
 
+def test_another_cpus_run_is_checked_statistically_and_a_shifted_one_fails(tmp_path, capsys):
+    """--statistical replays another CPU's run instead of refusing it, and passes it while its
+    scores differ by chance only: one edited episode of six passes (the mode's stated limit),
+    five fail, and scores that all differ by the same amount fail too (no spread to excuse it)."""
+    path = run(tmp_path, episodes=6, batch_size=3)
+    edit(path, lambda data: data["hardware"].update(cpu_model="Another CPU"))
+    assert verify(capsys, path, "--episodes", "6")[0] == 1  # bit for bit: refused
+    code, out, err = verify(capsys, path, "--episodes", "6", "--statistical")
+    assert code == 0, out + err
+    assert "compared as paired samples, not bit for bit" in out
+    assert "consistent: replayed - recorded score +0.00 ± 0.00" in out
+    assert "6 of 6 replayed episodes equal" in out
+    original = [e["score"] for e in json.loads(path.read_text())["tasks"][TASK]["episodes"]]
+    assert original == [0.0] * 6  # random actions never hold the pen: each edit is -100
+
+    def raise_scores(count):
+        def change(data):
+            for episode in data["tasks"][TASK]["episodes"][:count]:
+                episode["score"] = 100.0
+
+        return change
+
+    edit(path, raise_scores(1))
+    code, out, _ = verify(capsys, path, "--episodes", "6", "--statistical")
+    assert code == 0 and "consistent: replayed - recorded score -16.67 ± 16.67" in out
+    edit(path, raise_scores(5))
+    code, out, _ = verify(capsys, path, "--episodes", "6", "--statistical")
+    assert code == 1 and "INCONSISTENT: replayed - recorded score -83.33 ± 16.67" in out
+    assert "further from these than another CPU's rounding explains" in out
+    edit(path, raise_scores(6))
+    code, out, _ = verify(capsys, path, "--episodes", "6", "--statistical")
+    assert code == 1 and "INCONSISTENT: replayed - recorded score -100.00 ± 0.00" in out
+
+
 def test_a_file_that_does_not_record_its_cpu_is_replayed_with_a_note(tmp_path, capsys):
     path = run(tmp_path, episodes=1)
     edit(path, lambda data: [data["hardware"].pop(k, None) for k in CPU_FIELDS])
@@ -357,6 +391,12 @@ def test_a_few_shot_run_without_its_state_is_adapted_again_to_the_same_hash(
     assert code == 1
     assert f"adaptation of {UNSEEN} differs: adapted again from demos [0, 1]" in out
     assert "| - | - | NO |" in out
+    # Statistically (another CPU adapts to other arrays), the episodes are played with the
+    # new adaptation and their scores compared.
+    code, out, err = verify(capsys, path, "--episodes", "1", "--statistical")
+    assert f"{UNSEEN}: adapted again, other arrays than the recorded file" in out
+    assert "| - | - | NO |" not in out and "adaptation of" not in out
+    assert code == 0 and "consistent: replayed - recorded score +0.00 (a task has 1" in out
 
 
 def test_an_adaptation_file_is_the_same_bytes_every_time_it_is_written(tmp_path):

@@ -74,6 +74,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="with verify: processes replaying batches at once (default 1), each at the "
         "run's recorded threads, so the episodes are the same however many",
     )
+    parser.add_argument(
+        "--statistical",
+        action="store_true",
+        help="with verify: compare the replayed scores with the recorded ones seed by seed as "
+        "paired samples (their mean difference within 3 paired standard errors of 0), not bit "
+        "for bit: for a run played on another CPU or torch build, which cannot replay exactly",
+    )
     args = parser.parse_intermixed_args(argv)  # options before or after the runs
     if len(args.runs) != RUNS[args.command]:
         parser.error(
@@ -113,10 +120,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _verify(path: Path, schema: dict, args: argparse.Namespace) -> int:
-    """0 when every replayed episode equals the file's, 1 on a mismatch or a refusal."""
+    """0 when every replayed episode equals the file's (with ``--statistical``: when they are
+    consistent with it), 1 on a mismatch or a refusal."""
     try:
         verification = verify(
-            path, schema, args.episodes, args.seed, args.checkpoint, workers=args.workers
+            path,
+            schema,
+            args.episodes,
+            args.seed,
+            args.checkpoint,
+            workers=args.workers,
+            statistical=args.statistical,
         )
     except VerifyError as error:
         print(f"cortexmt-leaderboard verify: refused: {error}", file=sys.stderr)
