@@ -7,8 +7,8 @@ the results (``<out>.adapted/<task>.safetensors``, atomically), so a resumed run
 them, with the run they belong to (``made-by.json``: weights, commit, CPU, threads, method
 and demos), so that no other run reuses them; and they are recorded in the results: the
 arrays themselves when small (a task embedding), their digest always, and the time taken
-(recorded once). Whichever process plays the task
-hands the file to its agent once (:func:`apply`).
+(recorded once). Whichever process plays the task hands the file to its agent once
+(:func:`apply`).
 """
 
 from __future__ import annotations
