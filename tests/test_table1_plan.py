@@ -159,12 +159,16 @@ def test_status_shows_a_running_jobs_progress_and_an_interrupted_runs_journal(tm
         [
             ("playing", "-", "$H/a.json", "true"),
             ("stopped", "-", "$H/b.json", "true"),
+            ("validating", "-", "$H/epoch015", "true"),
         ],
     )
-    logs, lock = home / "table1" / "logs", home / "table1" / "locks" / "playing"
+    logs = home / "table1" / "logs"
     logs.mkdir(parents=True)
-    lock.mkdir(parents=True)
-    (lock / "pid").write_text(f"{os.getpid()}\n")  # a live process holds it
+    for name in ("playing", "validating"):
+        lock = home / "table1" / "locks" / name
+        lock.mkdir(parents=True)
+        (lock / "pid").write_text(f"{os.getpid()}\n")  # a live process holds it
+    (home / "epoch015").touch()  # its mark made, the job still on (a run validating it)
     bars = ["adapters:   3%| | 10/360 [01:04<37:41, 6.46s/ep]", "  6%| | 20/360 [02:30<43:49]"]
     (logs / "playing.log").write_text("\r".join(bars))
     with sqlite3.connect(home / "b.json.partial.sqlite") as db:
@@ -174,4 +178,5 @@ def test_status_shows_a_running_jobs_progress_and_an_interrupted_runs_journal(tm
     assert status == [
         "running  playing (20/360 [02:30<43:49])",
         "ready    stopped (3 batches journalled)",
+        "running  validating",
     ]

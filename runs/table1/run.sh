@@ -89,8 +89,10 @@ status() {
     local name needs creates command
     while IFS=$'\t' read -r name needs creates command; do
         [[ "$name" == \#* ]] && continue
-        if all_exist "$creates"; then echo "done     $name"
-        elif lock_held "$name"; then echo "running  $name$(progress "$name")"
+        # A job still running once its mark exists (a training run validating the epoch
+        # it marks) is shown running, not done.
+        if lock_held "$name"; then echo "running  $name$(progress "$name")"
+        elif all_exist "$creates"; then echo "done     $name"
         elif all_exist "$needs"; then echo "ready    $name$(journalled "$creates")"
         else echo "waiting  $name (needs $needs)"
         fi
