@@ -167,13 +167,6 @@ class EvalConfig:
             shared["cpu"] = cpu()
         return {**shared, "commit": git_commit()}
 
-    def adaptation_fingerprint(self, checkpoint: dict[str, Any] | None = None) -> dict[str, Any]:
-        """What a saved few-shot adaptation must share with the run reusing it: the run's
-        :meth:`fingerprint` less the plan of its episodes (each task's adaptation is its own,
-        made from its demos before any episode is played)."""
-        episode_plan = ("tasks", "split", "episodes", "batch_size")
-        return {k: v for k, v in self.fingerprint(checkpoint).items() if k not in episode_plan}
-
     def threads_per_process(self) -> int:
         """``threads``, else the cores shared among the workers, or fewer if the user set
         fewer (``OMP_NUM_THREADS``); a Ray actor's 1. A larger value the user set is not
@@ -306,6 +299,17 @@ def _played(
             yield from play_in_workers(run_batch, arguments, config.workers, sharing)
     except WorkerError as error:
         raise EvaluationError(str(error)) from None
+
+
+#: The fingerprint's keys that plan the episodes: a few-shot adaptation depends on none of
+#: them (each task's is its own, made from its demos before any episode is played).
+EPISODE_PLAN = ("tasks", "split", "episodes", "batch_size")
+
+
+def adaptation_fingerprint(fingerprint: dict[str, Any]) -> dict[str, Any]:
+    """What a saved few-shot adaptation must share with the run reusing it: the run's
+    :meth:`EvalConfig.fingerprint` less the plan of its episodes."""
+    return {k: v for k, v in fingerprint.items() if k not in EPISODE_PLAN}
 
 
 @contextmanager
@@ -444,11 +448,12 @@ def _prepare(config: EvalConfig, out: Path, journal: Journal, agent: Agent | Non
     if agent is None:
         agent = load_to_play(config.agent, config.checkpoint, config.agent_options, here)
     checkpoint = checkpoint_record(checkpoint_path(config.checkpoint, agent))
-    journal.resume(config.fingerprint(checkpoint))
+    fingerprint = config.fingerprint(checkpoint)
+    journal.resume(fingerprint)
     # In-process batches reuse this instance.
     keep_agent(agent, config.agent, config.checkpoint, config.agent_options, here)
     with torch_threads(config.threads):  # its math depends on the threads, like the episodes'
-        adaptation, adaptations = _adapt(config, agent, out, checkpoint)
+        adaptation, adaptations = _adapt(config, agent, out, adaptation_fingerprint(fingerprint))
     return _Run(config, out, journal, agent, checkpoint, adaptation, adaptations)
 
 
@@ -466,13 +471,12 @@ def _finish(run: _Run, played_on: dict[str, Any], keep: bool) -> dict[str, Any]:
 
 
 def _adapt(
-    config: EvalConfig, agent: Agent, out: Path, checkpoint: dict[str, Any] | None
+    config: EvalConfig, agent: Agent, out: Path, made_by: dict[str, Any]
 ) -> tuple[dict | None, dict[str, str]]:
     """Few-shot setting: the adaptation's record for the results, and each adapted task's
-    file; ``(None, {})`` outside it."""
+    file; ``(None, {})`` outside it. ``made_by``: the run's :func:`adaptation_fingerprint`."""
     if not config.fewshot_demos:
         return None, {}
-    made_by = config.adaptation_fingerprint(checkpoint)
     records = fewshot.prepare(
         agent, config.tasks, config.fewshot_demos, config.adapt, out, made_by, config.observation
     )

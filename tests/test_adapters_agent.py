@@ -97,7 +97,7 @@ def test_fewshot_evaluation_adapts_once_and_records_the_embedding(
     """The harness adapts to an unseen task from its demos, saves it, and resumes with it."""
     import cortexmt.datasets as datasets
     from cortexmt import fewshot
-    from cortexmt.evaluation import EvalConfig, evaluate
+    from cortexmt.evaluation import EvalConfig, adaptation_fingerprint, evaluate
     from cortexmt.policies.adapters.configuration_adapters import AdaptersConfig
 
     task = "metaworld-door-open"
@@ -123,7 +123,7 @@ def test_fewshot_evaluation_adapts_once_and_records_the_embedding(
         agent_options=(("search_steps", "3"),),
     )
     out = tmp_path / "few.json"
-    made_by = config.adaptation_fingerprint()
+    made_by = adaptation_fingerprint(config.fingerprint())
     agent = AdaptersAgent(str(path), search_steps=3)
     first = fewshot.prepare(agent, [task], 2, "te-search", out, made_by)
     assert first[task]["demo_seeds"] == [0, 1] and len(first[task]["state"]["embedding"]) == 8
