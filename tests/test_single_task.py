@@ -69,3 +69,30 @@ def test_training_cli_gives_row_a_its_own_defaults(tmp_path, monkeypatch):
     assert seen["cfg"] == SingleTaskTrainConfig(tasks=("adroit-pen",), lr=0.01)
     assert seen["cfg"].epochs == 20  # the shipped row (a)'s recipe, not the adapters' default
     assert (tmp_path / "command.txt").read_text().startswith("cortexmt-train --agent single")
+
+
+def test_each_training_seed_starts_the_heads_from_its_own_weights(
+    data, small_encoder, tmp_path, monkeypatch
+):
+    import cortexmt.policies.single_task.training_single_task as training
+    from cortexmt.policies.single_task.configuration_single_task import SingleTaskTrainConfig
+
+    started_from = []
+
+    def no_training(policies, *args, **kwargs):
+        started_from.append({k: v.clone() for k, v in policies.heads.state_dict().items()})
+        return {task: 0.0 for task in TASKS}
+
+    monkeypatch.setattr(training, "train_single_task", no_training)
+    monkeypatch.setattr(
+        training,
+        "score_on_validation_seeds",
+        lambda *args: {"tasks": {task: {"mean": 0.0} for task in TASKS}},
+    )
+    for n, seed in enumerate([0, 1, 0]):
+        config = SingleTaskTrainConfig(tasks=TASKS, seed=seed)
+        training.run_single_task(config, data, tmp_path / str(n), False, small_encoder)
+    seed0, seed1, seed0_again = started_from
+    assert all(torch.equal(seed0[k], seed0_again[k]) for k in seed0)
+    linear = [k for k, v in seed0.items() if v.dim() == 2]  # norms start at ones and zeros
+    assert linear and not any(torch.equal(seed0[k], seed1[k]) for k in linear)

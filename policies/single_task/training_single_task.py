@@ -57,7 +57,6 @@ def train_single_task(
     losses = {}
     for position, task in enumerate(policies.config.tasks):
         rows = np.flatnonzero(data.task_positions == position)
-        torch.manual_seed(config.seed + position)
         head = policies.heads[task_key(task)]
         optimiser = torch.optim.Adam(head.parameters(), lr=config.lr)
         generator = np.random.default_rng([config.seed, position])
@@ -76,8 +75,10 @@ def train_single_task(
     return losses
 
 
-def build_single_task(tasks, encoder) -> SingleTaskPolicies:
-    torch.manual_seed(0)
+def build_single_task(tasks, encoder, seed: int = 0) -> SingleTaskPolicies:
+    """The heads' initial weights are the training seed's draw, as the adapters' are: runs
+    of one recipe on other seeds start from other weights, not only other batch orders."""
+    torch.manual_seed(seed)
     return SingleTaskPolicies(SingleTaskConfig(encoder=encoder.name, tasks=tuple(tasks)), encoder)
 
 
@@ -93,7 +94,9 @@ def run_single_task(
     """Trains the heads, saves them as ``best.safetensors`` (the only candidate), scores
     them on validation seeds and logs the run; returns the checkpoint."""
     workdir.mkdir(parents=True, exist_ok=True)
-    policies = build_single_task(config.tasks, encoder or make_encoder(config.encoder))
+    policies = build_single_task(
+        config.tasks, encoder or make_encoder(config.encoder), config.seed
+    )
     start = time.perf_counter()
     losses = train_single_task(policies, data, config, progress, feature_store, runtime)
     path = save_policy(
