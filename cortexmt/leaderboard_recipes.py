@@ -4,10 +4,12 @@ the paper)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Iterable
 
 from cortexmt.leaderboard import Submission
+from cortexmt.policies import TRAIN_CONFIGS, train_config_class
 
 #: Fields of a training run's configuration that differ between the runs of one recipe:
 #: the seed, and the checkpoint a run started from (each seed's own warm-up); and those
@@ -39,12 +41,27 @@ def recipe(s: Submission) -> str | None:
         "config": config,
         "train": {
             k: v
-            for k, v in training["train"].items()
+            for k, v in recorded_with_defaults(s.data["agent"], training["train"]).items()
             if k not in PER_SEED_FIELDS + SELECTION_FIELDS
         },
         "epoch": training.get("epoch"),
     }
     return json.dumps(shared, sort_keys=True)
+
+
+def recorded_with_defaults(agent: str, train: dict) -> dict:
+    """A training run's recorded configuration with the fields it predates at their
+    defaults: a field is added with the behaviour before it as its default, so a run
+    recorded before ``freeze_norm`` existed, say, trained as one at ``freeze_norm=False``.
+    Agents without a built-in training configuration are taken as recorded."""
+    if agent not in TRAIN_CONFIGS:
+        return train
+    defaults = {
+        f.name: f.default
+        for f in dataclasses.fields(train_config_class(agent))
+        if f.default is not dataclasses.MISSING
+    }
+    return {**defaults, **train}
 
 
 def training_seed(s: Submission) -> int:

@@ -3,6 +3,9 @@ seeds, the claims' paired differences and verdicts, the project README's generat
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from test_leaderboard import board, results, task_entry, write  # noqa: F401 (fixture)
@@ -176,6 +179,31 @@ def test_runs_kept_at_the_same_epoch_are_one_recipe_whatever_their_epochs_option
     write(board, trained(2, 12, epochs=2, kept_epoch=2), agent="adapters", run="s2-epoch2")
     groups = recipe_groups(check_all_submissions(board))
     assert sorted(len(g) for g in groups) == [1, 2]
+
+
+def test_a_run_recorded_before_a_training_field_existed_groups_with_runs_at_its_default(
+    board,  # noqa: F811
+):
+    old = trained(0, 12)  # its record has no freeze_norm, no prefix_dtype
+    write(board, old, agent="adapters", run="s0")
+    at_defaults = trained(1, 12)
+    at_defaults["config"]["training"]["train"].update(freeze_norm=False, prefix_dtype="float32")
+    write(board, at_defaults, agent="adapters", run="s1")
+    frozen = trained(2, 12)
+    frozen["config"]["training"]["train"]["freeze_norm"] = True
+    write(board, frozen, agent="adapters", run="s2-freeze-norm")
+    groups = recipe_groups(check_all_submissions(board))
+    assert sorted([s.run for s in g] for g in groups) == [["s0", "s1"], ["s2-freeze-norm"]]
+
+
+def test_training_configurations_are_read_without_torch():
+    code = (
+        "import sys; from cortexmt.policies import TRAIN_CONFIGS, train_config_class;"
+        "[train_config_class(agent)() for agent in TRAIN_CONFIGS];"
+        "import cortexmt.leaderboard_recipes; print('torch' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
 
 
 def test_render_writes_and_checks_the_project_readme_block(board):  # noqa: F811

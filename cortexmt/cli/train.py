@@ -31,10 +31,11 @@ from cortexmt.cli import (
     observation_from,
     resolve_tasks,
 )
+from cortexmt.policies import TRAIN_CONFIGS
 from cortexmt.provenance import cortexmt_home
 from cortexmt.runfolder import recorded_command
 
-AGENTS = ("adapters", "single-task-cls")
+AGENTS = tuple(TRAIN_CONFIGS)
 #: Folder of ``$CORTEXMT_HOME`` keeping the frozen encoder's outputs on the datasets' frames
 #: between runs (a few GB per encoder and cached depth; safe to delete).
 FEATURE_STORE = "features"
@@ -64,8 +65,7 @@ SHARED = {
 def build_parser() -> argparse.ArgumentParser:
     from cortexmt.policies.adapters.configuration_adapters import PRESETS
     from cortexmt.policies.encoders import shipped_encoders
-    from cortexmt.policies.imitation.batches import TASK_WEIGHTINGS
-    from cortexmt.policies.imitation.features import PREFIX_DTYPES
+    from cortexmt.policies.imitation.checks import PREFIX_DTYPE_NAMES, TASK_WEIGHTINGS
 
     parser = argparse.ArgumentParser(
         prog="cortexmt-train",
@@ -88,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--prefix-dtype",
         default=None,
-        choices=tuple(PREFIX_DTYPES),
+        choices=PREFIX_DTYPE_NAMES,
         help="storage of the cached frozen-prefix tokens (presets ...-lastK)",
     )
     parser.add_argument(
@@ -247,12 +247,9 @@ def _rank_failed(runtime, error: Exception) -> int:
 
 
 def _config(agent: str, tasks: tuple[str, ...], values: dict):
-    if agent == "adapters":
-        from cortexmt.policies.adapters.configuration_adapters import AdaptersTrainConfig as cls
-    else:
-        from cortexmt.policies.single_task.configuration_single_task import (
-            SingleTaskTrainConfig as cls,
-        )
+    from cortexmt.policies import train_config_class
+
+    cls = train_config_class(agent)
     known = {f.name for f in fields(cls)}
     return cls(tasks=tasks, **{k: v for k, v in values.items() if k in known})
 

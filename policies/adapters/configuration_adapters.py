@@ -14,9 +14,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from cortexmt.catalogue import known_task_names
-from cortexmt.policies.imitation.batches import TASK_WEIGHTINGS
-from cortexmt.policies.imitation.checks import check_counts, check_rates
-from cortexmt.policies.imitation.features import PREFIX_DTYPES
+from cortexmt.policies.imitation.checks import (
+    PREFIX_DTYPE_NAMES,
+    TASK_WEIGHTINGS,
+    check_counts,
+    check_rates,
+)
 
 #: How an adapter stage is used: absent, present but blind to the task, task-conditioned.
 CONDITIONING = ("none", "nc", "c")
@@ -165,9 +168,9 @@ class AdaptersTrainConfig:
     freeze_norm: bool = False
 
     def __post_init__(self) -> None:
-        if self.prefix_dtype not in PREFIX_DTYPES:
+        if self.prefix_dtype not in PREFIX_DTYPE_NAMES:
             raise ValueError(
-                f"prefix_dtype must be one of {tuple(PREFIX_DTYPES)}, got {self.prefix_dtype!r}"
+                f"prefix_dtype must be one of {PREFIX_DTYPE_NAMES}, got {self.prefix_dtype!r}"
             )
         check_rates(self, ("lr", "middle_lr"))
         if self.preset not in PRESETS:

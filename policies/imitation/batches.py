@@ -11,8 +11,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-#: How often each task is drawn: in proportion to its samples, to their square root, or equally.
-TASK_WEIGHTINGS = ("length", "sqrt", "uniform")
+from cortexmt.policies.imitation.checks import TASK_WEIGHTINGS
 
 
 class ChunkSampler:

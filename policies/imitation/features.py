@@ -24,6 +24,7 @@ import torch
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import FRAME_STACK
 from cortexmt.policies.encoders import EncoderOutput, FrozenViT
+from cortexmt.policies.imitation.checks import PREFIX_DTYPE_NAMES
 
 log = logging.getLogger(__name__)
 
@@ -108,8 +109,8 @@ def _encode_every_frame(
     return cache
 
 
-#: Storage types of a cached frozen prefix (its tokens are computed in fp32 either way).
-PREFIX_DTYPES = {"float32": torch.float32, "float16": torch.float16, "bfloat16": torch.bfloat16}
+#: The torch type of each of :data:`~cortexmt.policies.imitation.checks.PREFIX_DTYPE_NAMES`.
+PREFIX_DTYPES = {name: getattr(torch, name) for name in PREFIX_DTYPE_NAMES}
 
 
 def encode_prefix_once(

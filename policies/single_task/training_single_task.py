@@ -94,9 +94,7 @@ def run_single_task(
     """Trains the heads, saves them as ``best.safetensors`` (the only candidate), scores
     them on validation seeds and logs the run; returns the checkpoint."""
     workdir.mkdir(parents=True, exist_ok=True)
-    policies = build_single_task(
-        config.tasks, encoder or make_encoder(config.encoder), config.seed
-    )
+    policies = build_single_task(config.tasks, encoder or make_encoder(config.encoder), config.seed)
     start = time.perf_counter()
     losses = train_single_task(policies, data, config, progress, feature_store, runtime)
     path = save_policy(
