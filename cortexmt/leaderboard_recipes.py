@@ -29,6 +29,7 @@ def recipe(s: Submission) -> str | None:
     if not training or "seed" not in training.get("train", {}):
         return None
     config.pop("checkpoint", None)
+    train = recorded_with_defaults(s.data["agent"], training["train"])
     adaptation = s.data.get("adaptation") or {}
     shared = {
         "agent": s.data["agent"],
@@ -39,12 +40,8 @@ def recipe(s: Submission) -> str | None:
         "options": s.data.get("agent_options") or {},
         "adaptation": [adaptation.get("method"), adaptation.get("demos")],
         "config": config,
-        "train": {
-            k: v
-            for k, v in recorded_with_defaults(s.data["agent"], training["train"]).items()
-            if k not in PER_SEED_FIELDS + SELECTION_FIELDS
-        },
-        "epoch": training.get("epoch"),
+        "train": {k: v for k, v in train.items() if k not in PER_SEED_FIELDS + SELECTION_FIELDS},
+        "epoch": kept_epoch(s.data["agent"], training, train),
     }
     return json.dumps(shared, sort_keys=True)
 
@@ -56,12 +53,23 @@ def recorded_with_defaults(agent: str, train: dict) -> dict:
     Agents without a built-in training configuration are taken as recorded."""
     if agent not in TRAIN_CONFIGS:
         return train
-    defaults = {
-        f.name: f.default
-        for f in dataclasses.fields(train_config_class(agent))
-        if f.default is not dataclasses.MISSING
-    }
-    return {**defaults, **train}
+    defaults = {}
+    for f in dataclasses.fields(train_config_class(agent)):
+        if f.default is not dataclasses.MISSING:
+            defaults[f.name] = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            defaults[f.name] = f.default_factory()
+    return json.loads(json.dumps({**defaults, **train}))  # tuples as the records' lists
+
+
+def kept_epoch(agent: str, training: dict, train: dict) -> int | None:
+    """The epoch a run's weights were kept at; for an agent that keeps its last epoch, a
+    record without it kept ``epochs``."""
+    epoch = training.get("epoch")
+    keeps_last = agent in TRAIN_CONFIGS and getattr(
+        train_config_class(agent), "keeps_last_epoch", False
+    )
+    return train.get("epochs") if epoch is None and keeps_last else epoch
 
 
 def training_seed(s: Submission) -> int:

@@ -196,6 +196,23 @@ def test_a_run_recorded_before_a_training_field_existed_groups_with_runs_at_its_
     assert sorted([s.run for s in g] for g in groups) == [["s0", "s1"], ["s2-freeze-norm"]]
 
 
+def test_a_row_a_record_without_its_kept_epoch_or_its_tasks_groups_with_a_full_one(board):  # noqa: F811
+    from cortexmt.catalogue import known_task_names
+
+    old = trained(0, 12, agent="single-task-cls")
+    old["config"]["training"] = {"train": {"epochs": 20, "lr": 1e-3, "seed": 0}, "epoch": None}
+    write(board, old, agent="single-task-cls", run="s0")
+    full = {"tasks": list(known_task_names()), "epochs": 20, "lr": 1e-3, "seed": 1}
+    new = trained(1, 12, agent="single-task-cls")
+    new["config"]["training"] = {"train": {**full, "val_episodes": 3}, "epoch": 20}
+    write(board, new, agent="single-task-cls", run="s1")
+    fewer_epochs = trained(2, 12, agent="single-task-cls")
+    fewer_epochs["config"]["training"] = {"train": {**full, "epochs": 10, "seed": 2}, "epoch": 10}
+    write(board, fewer_epochs, agent="single-task-cls", run="s2-10-epochs")
+    groups = recipe_groups(check_all_submissions(board))
+    assert sorted([s.run for s in g] for g in groups) == [["s0", "s1"], ["s2-10-epochs"]]
+
+
 def test_training_configurations_are_read_without_torch():
     code = (
         "import sys; from cortexmt.policies import TRAIN_CONFIGS, train_config_class;"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
+from typing import ClassVar
 
 from cortexmt.catalogue import known_task_names
 from cortexmt.policies.imitation.checks import check_counts, check_rates
@@ -37,6 +38,9 @@ class SingleTaskTrainConfig:
     lr: float = 1e-3
     seed: int = 0
     val_episodes: int = 5
+    #: Nothing is selected: the heads kept are those after ``epochs`` (so a run whose record
+    #: predates the kept epoch's field kept that one).
+    keeps_last_epoch: ClassVar[bool] = True
 
     def __post_init__(self) -> None:
         check_counts(self, ("epochs", "batch_size", "val_episodes"))
