@@ -93,8 +93,10 @@ def test_the_known_task_test_runs_cover_every_row_of_table_1():
     assert counts == {"a": 3, "b": 3, "c": 1, "d": 3, "e": 1, "f": 3, "g": 3, "h": 3, None: 3}
 
 
-def run(plan, home, *extra):
+def run(plan, home, *extra, path=None):
     env = {**os.environ, "TABLE1_PLAN": str(plan), "CORTEXMT_HOME": str(home)}
+    if path is not None:  # programs found first (stand-ins for the CLIs)
+        env["PATH"] = f"{path}{os.pathsep}{env['PATH']}"
     return subprocess.Popen(
         ["bash", str(RUNNER), *extra],
         env=env,
@@ -180,3 +182,33 @@ def test_status_shows_a_running_jobs_progress_and_an_interrupted_runs_journal(tm
         "ready    stopped (3 batches journalled)",
         "running  validating",
     ]
+
+
+def test_a_finished_training_runs_record_is_kept_beside_the_plan(tmp_path):
+    import hashlib
+    import json
+
+    home, plan, bin_dir = tmp_path / "home", tmp_path / "plan.tsv", tmp_path / "bin"
+    bin_dir.mkdir()
+    stand_in = bin_dir / "cortexmt-train"  # writes what each agent's training run writes
+    stand_in.write_text(
+        '#!/usr/bin/env bash\nw="${@: -1}"; mkdir -p "$w"; echo loss > "$w/log.csv"\n'
+        'echo a > "$w/val.json"; echo b > "$w/val-epoch001.json"\n'
+        'printf w > "$w/best.safetensors"\n'
+    )
+    stand_in.chmod(0o755)
+    command = "cortexmt-train --seed 1 --workdir $H/run"
+    write_plan(plan, [("trained", "-", "$H/run/best.safetensors", command)])
+    runner = run(plan, home, path=bin_dir)
+    assert runner.wait(timeout=60) == 0, runner.stdout.read()
+    record = tmp_path / "trained"
+    assert sorted(p.name for p in record.iterdir()) == [
+        "checkpoints.sha256.json",
+        "command.txt",
+        "log.csv",
+        "val-epoch001.json",
+        "val.json",
+    ]
+    assert (record / "command.txt").read_text() == command.replace("$H", "~/.cache/cortexmt") + "\n"
+    hashes = json.loads((record / "checkpoints.sha256.json").read_text())
+    assert hashes == {"best.safetensors": hashlib.sha256(b"w").hexdigest()}

@@ -55,7 +55,7 @@ record_training() {  # record_training NAME COMMAND: a finished run's record in 
     mkdir -p "$into"
     local portable='~/.cache/cortexmt'  # as the other run records write $CORTEXMT_HOME
     [ -e "$into/command.txt" ] || printf '%s\n' "${command//\$H/$portable}" > "$into/command.txt"
-    cp -n "$workdir"/log.csv "$workdir"/val-*.json "$into"/ 2>/dev/null
+    cp -n "$workdir"/log.csv "$workdir"/val.json "$workdir"/val-*.json "$into"/ 2>/dev/null  # (a): val.json
     [ -e "$into/checkpoints.sha256.json" ] || python3 - "$workdir" "$into/checkpoints.sha256.json" <<'PY'
 import hashlib, json, sys
 from pathlib import Path
