@@ -588,7 +588,8 @@ def _on_shared_seeds(
 def compare(a: Submission, b: Submission) -> str:
     """A markdown table of two runs and their difference A - B with its paired standard
     error, over the aggregates whose tasks both ran, on the seeds both played, at the same
-    observation scale (other frames are another benchmark)."""
+    observation scale (other frames are another benchmark); then the same task by task
+    (where the gap of an aggregate comes from)."""
     scales = [observation_of(s.path, s.data) for s in (a, b)]
     if scales[0] != scales[1]:
         raise SubmissionError(
@@ -609,8 +610,14 @@ def compare(a: Submission, b: Submission) -> str:
         "|---|---|---|---|",
     ]
     for title, names in groups:
-        cells = [
-            _plus_minus(*mean_and_standard_error(_episode_scores(s, names))) for s in (a, b)
-        ] + [_plus_minus(*paired_difference(a, b, names))]
-        lines.append(f"| {title} | {' | '.join(cells)} |")
+        lines.append(_comparison_row(title, a, b, names))
+    tasks = list(dict.fromkeys(name for _, names in groups for name in names))
+    lines += ["", "| task | A | B | A - B (paired) |", "|---|---|---|---|"]
+    lines += [_comparison_row(name, a, b, [name]) for name in tasks]
     return "\n".join(lines)
+
+
+def _comparison_row(title: str, a: Submission, b: Submission, names: list[str]) -> str:
+    cells = [_plus_minus(*mean_and_standard_error(_episode_scores(s, names))) for s in (a, b)]
+    cells.append(_plus_minus(*paired_difference(a, b, names)))
+    return f"| {title} | {' | '.join(cells)} |"

@@ -309,8 +309,16 @@ def test_compare_pairs_two_runs_on_their_seeds(board, capsys):
         "| DMC | 44.0 ± 6.6 | 0.0 ± 0.0 | 44.0 ± 6.6 |",
         "| MetaWorld | 40.0 ± 0.0 | 0.0 ± 0.0 | 40.0 ± 0.0 |",
         "| Tasks avg | 47.5 ± 5.0 | 0.0 ± 0.0 | 47.5 ± 5.0 |",
+        # task by task: the mean of its two episodes, their standard error
+        "| adroit-pen | 50.0 ± 50.0 | 0.0 ± 0.0 | 50.0 ± 50.0 |",
+        "| dmc-walker-stand | 60.0 ± 30.0 | 0.0 ± 0.0 | 60.0 ± 30.0 |",
+        "| metaworld-hammer | 0.0 ± 0.0 | 0.0 ± 0.0 | 0.0 ± 0.0 |",
     ):
         assert row in table.splitlines()
+    assert (
+        sum(line.startswith(("| adroit-", "| dmc-", "| metaworld-")) for line in table.splitlines())
+        == 12
+    )
     assert "few-shot mean" not in table  # neither ran the unseen tasks
     b["split"], b["first_seed"] = "val", 400  # b on validation seeds: nothing to pair
     for task in b["tasks"].values():
