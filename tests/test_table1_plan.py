@@ -93,13 +93,16 @@ def test_the_known_task_test_runs_cover_every_row_of_table_1():
     assert counts == {"a": 3, "b": 3, "c": 1, "d": 3, "e": 1, "f": 3, "g": 3, "h": 3, None: 3}
 
 
-def run(plan, home, *extra, path=None):
+def run(plan, home, *extra, path=None, cwd=None, done_in=None):
     env = {**os.environ, "TABLE1_PLAN": str(plan), "CORTEXMT_HOME": str(home)}
     if path is not None:  # programs found first (stand-ins for the CLIs)
         env["PATH"] = f"{path}{os.pathsep}{env['PATH']}"
+    if done_in is not None:
+        env["TABLE1_DONE_IN"] = str(done_in)
     return subprocess.Popen(
         ["bash", str(RUNNER), *extra],
         env=env,
+        cwd=cwd,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -212,3 +215,32 @@ def test_a_finished_training_runs_record_is_kept_beside_the_plan(tmp_path):
     assert (record / "command.txt").read_text() == command.replace("$H", "~/.cache/cortexmt") + "\n"
     hashes = json.loads((record / "checkpoints.sha256.json").read_text())
     assert hashes == {"best.safetensors": hashlib.sha256(b"w").hexdigest()}
+
+
+def test_a_results_file_already_in_the_main_checkout_is_not_played_again(tmp_path):
+    home, plan = tmp_path / "home", tmp_path / "plan.tsv"
+    worktree, main = tmp_path / "worktree", tmp_path / "main"
+    (main / "results").mkdir(parents=True)
+    (main / "results" / "copied.json").write_text("{}")
+    worktree.mkdir()
+    write_plan(
+        plan,
+        [
+            ("copied", "-", "results/copied.json", "touch played-again"),
+            ("new", "-", "results/new.json", "mkdir -p results && touch results/new.json"),
+        ],
+    )
+    runner = run(plan, home, cwd=worktree, done_in=main)
+    assert runner.wait(timeout=60) == 0, runner.stdout.read()
+    assert not (worktree / "played-again").exists()
+    assert (worktree / "results" / "new.json").exists()
+    status = run(plan, home, "--status", cwd=worktree, done_in="").communicate(timeout=30)[0]
+    assert status.splitlines() == ["ready    copied", "done     new"]  # none named: here only
+
+
+def test_a_job_that_ends_without_making_its_mark_stops_the_runner(tmp_path):
+    home, plan = tmp_path / "home", tmp_path / "plan.tsv"
+    write_plan(plan, [("unmarked", "-", "$H/never", "true"), ("later", "-", "$H/l", "touch $H/l")])
+    output = run(plan, home).communicate(timeout=60)[0]  # it was taken again and again
+    assert f"stopping: unmarked exited 0 without making {home}/never" in output
+    assert output.count("start unmarked") == 1 and not (home / "l").exists()

@@ -19,16 +19,24 @@ set -uo pipefail
 PLAN="${TABLE1_PLAN:-$(dirname "$0")/plan.tsv}"  # another plan: for the runner's own tests
 H="${CORTEXMT_HOME:-$HOME/.cache/cortexmt}"
 export CORTEXMT_HOME="$H" MUJOCO_GL="${MUJOCO_GL:-osmesa}" PYOPENGL_PLATFORM="${PYOPENGL_PLATFORM:-osmesa}"
+# A results file in the repository's main checkout counts as made (a worktree of an older
+# commit lacks those committed since, and would play them again): TABLE1_DONE_IN names
+# another folder, or none when empty.
+DONE_IN="${TABLE1_DONE_IN-$(git -C "$(dirname "$0")" worktree list --porcelain 2>/dev/null | sed -n '1s/^worktree //p')}"
 LOCKS="$H/table1/locks"
 LOGS="$H/table1/logs"
 mkdir -p "$LOCKS" "$LOGS"
 
 expand() { printf '%s' "${1//\$H/$H}"; }
 
+made() {  # made PATH: it exists, here or (a relative path) in $DONE_IN
+    [ -e "$1" ] || { [[ "$1" != /* ]] && [ -n "$DONE_IN" ] && [ -e "$DONE_IN/$1" ]; }
+}
+
 all_exist() {  # all_exist "PATH PATH ..." (- for none)
     local path
     [ "$1" = "-" ] && return 0
-    for path in $(expand "$1"); do [ -e "$path" ] || return 1; done
+    for path in $(expand "$1"); do made "$path" || return 1; done
 }
 
 lock_held() {  # a lock whose process still runs
@@ -99,14 +107,14 @@ status() {
     done < "$PLAN"
 }
 
-next_job() {  # the first ready job this process could lock, as "name<TAB>command"
+next_job() {  # the first ready job this process could lock, as "name<TAB>creates<TAB>command"
     local name needs creates command
     while IFS=$'\t' read -r name needs creates command; do
         [[ "$name" == \#* ]] && continue
         all_exist "$creates" && continue
         all_exist "$needs" || continue
         take_lock "$name" || continue
-        printf '%s\t%s\n' "$name" "$command"
+        printf '%s\t%s\t%s\n' "$name" "$creates" "$command"
         return 0
     done < "$PLAN"
     return 1
@@ -116,15 +124,20 @@ if [ "${1:-}" = "--status" ]; then status; exit 0; fi
 
 while job="$(next_job)"; do
     name="${job%%$'\t'*}"
-    command="$(expand "${job#*$'\t'}")"
+    job="${job#*$'\t'}"
+    creates="${job%%$'\t'*}"
+    planned="${job#*$'\t'}"
+    command="$(expand "$planned")"
     echo "$(date -u +%FT%TZ) start $name: $command"
     start=$(date +%s)
     bash -c "$command" >> "$LOGS/$name.log" 2>&1
     rc=$?
     echo "$(date -u +%FT%TZ) end $name: exit $rc after $(( $(date +%s) - start )) s (log: $LOGS/$name.log)"
-    [ $rc -eq 0 ] && [[ "$command" == cortexmt-train* ]] && record_training "$name" "${job#*$'\t'}"
+    [ $rc -eq 0 ] && [[ "$command" == cortexmt-train* ]] && record_training "$name" "$planned"
     rm -rf "$LOCKS/$name"
     [ $rc -eq 0 ] || { echo "stopping: $name failed"; exit $rc; }
+    # Else it would be taken again, and again: a plan whose mark is not what the job makes.
+    all_exist "$creates" || { echo "stopping: $name exited 0 without making $(expand "$creates")"; exit 1; }
 done
 echo "$(date -u +%FT%TZ) no job left that can start"
 status | grep -v '^done' || true
