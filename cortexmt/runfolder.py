@@ -76,13 +76,14 @@ class CsvLog:
 
 def model_card(kind: str, name: str, command: str, **fields: Any) -> dict[str, Any]:
     """A model card: ``kind`` (one of :data:`CARD_KINDS`), the shipped file's ``name``, the
-    command and commit that made it, the machine, then what is particular to the kind."""
+    command (its paths under this user's home written ``~/``: a card is read on other
+    machines) and commit that made it, the machine, then what is particular to the kind."""
     if kind not in CARD_KINDS:
         raise ValueError(f"card kind must be one of {CARD_KINDS}, got {kind!r}")
     return {
         "kind": kind,
         "name": name,
-        "command": command,
+        "command": command.replace(f"{Path.home()}/", "~/"),
         "commit": git_commit(),
         "machine": f"{os.cpu_count()} CPU cores",
         **fields,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import pytest
 
@@ -41,6 +42,9 @@ def test_model_cards_share_one_schema(tmp_path):
     assert json.loads(path.read_text()) == card
     with pytest.raises(ValueError, match="card kind must be one of"):
         model_card("dataset", "x", "")
+    typed = f"cortexmt-train --init-from {Path.home()}/.cache/cortexmt/w --workdir /data/run"
+    card = model_card("agent", "a.safetensors", typed)
+    assert card["command"] == "cortexmt-train --init-from ~/.cache/cortexmt/w --workdir /data/run"
 
 
 def shipped_cards():
@@ -65,4 +69,4 @@ def test_every_shipped_model_card_describes_its_file(card_path):
         assert hashlib.sha256(shipped.read_bytes()).hexdigest() == card["sha256"]
     assert card["command"].startswith("cortexmt-")
     assert "/root/" not in card["command"] and "/work/" not in card["command"]  # portable
-    assert len(shipped_cards()) == 5  # three agents, two encoders
+    assert len(shipped_cards()) == 6  # four agents (rows (a), (b), (d), (f)), two encoders
