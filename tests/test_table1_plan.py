@@ -42,6 +42,17 @@ def test_job_names_are_unique_and_every_need_is_made_earlier_or_committed():
     assert len(names) == len(set(names))
 
 
+
+def test_a_training_job_is_done_only_once_its_validation_has_kept_an_epoch():
+    """A run writes its epoch file before validating it; marking a job done by that file
+    let a validation cut short pass as finished (the runner would never resume it), so
+    every training job is marked by ``best.safetensors``, which the validation writes."""
+    for name, _, creates, command in jobs():
+        program, argv = arguments(command)
+        if program == "cortexmt-train":
+            workdir = argv[argv.index("--workdir") + 1]
+            assert creates.replace("$H", "/h") == f"{workdir}/best.safetensors", name
+
 @pytest.mark.parametrize("name, command", [(row[0], row[3]) for row in jobs()])
 def test_every_planned_command_is_accepted_by_its_cli(name, command):
     program, argv = arguments(command)
