@@ -161,6 +161,7 @@ def test_run_keeps_the_best_validated_epoch_and_exports_a_model_card(
     import json
 
     from cortexmt.policies.adapters import training_adapters as training
+    from cortexmt.policies.adapters.configuration_adapters import AdaptersTrainConfig
     from cortexmt.policies.imitation.training import export_checkpoint
 
     scores = {2: 40.0, 4: 55.0, 6: 50.0}  # validation of epochs 2, 4, 6: epoch 4 is best
@@ -180,7 +181,10 @@ def test_run_keeps_the_best_validated_epoch_and_exports_a_model_card(
     assert best.read_bytes() == (workdir / "epoch004.safetensors").read_bytes()
     assert (workdir / "validation.png").stat().st_size > 0
     export = tmp_path / "shipped.safetensors"
-    card = json.loads(export_checkpoint(best, export, workdir).read_text())
+    card = json.loads(
+        export_checkpoint(best, export, workdir, AdaptersTrainConfig.selection).read_text()
+    )
+    assert card["selection"] == AdaptersTrainConfig.selection
     assert export.read_bytes() == best.read_bytes()
     assert card["kind"] == "agent" and card["model"] == "adapters"
     assert card["selected_epoch"] == 4 and card["command"] == "cortexmt-train --epochs 6"

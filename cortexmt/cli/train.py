@@ -216,7 +216,7 @@ def _run(args, argv, config, observation, workdir: Path, runtime) -> int:
         if args.export and runtime.is_main:
             from cortexmt.policies.imitation.training import export_checkpoint
 
-            card = export_checkpoint(best, args.export, workdir, _selection(args.agent))
+            card = export_checkpoint(best, args.export, workdir, type(config).selection)
             print(f"exported {best} -> {args.export} (model card {card})")
     except (DatasetError, TrainingError, CheckpointError) as error:
         print(f"cortexmt-train: {runtime.label}{error}", file=sys.stderr)
@@ -263,14 +263,6 @@ def _train(agent: str, config, data, workdir: Path, runtime) -> Path:
     from cortexmt.policies.single_task.training_single_task import run_single_task
 
     return run_single_task(config, data, workdir, feature_store=store, runtime=runtime)
-
-
-def _selection(agent: str) -> str:
-    if agent == "adapters":
-        from cortexmt.policies.imitation.training import SELECTION
-    else:
-        from cortexmt.policies.single_task.training_single_task import SELECTION
-    return SELECTION
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 from cortexmt.catalogue import known_task_names
 from cortexmt.policies.imitation.checks import (
@@ -166,6 +166,8 @@ class AdaptersTrainConfig:
     #: instead of normalising over the batch: such batches are runs of ``chunk`` consecutive
     #: samples, whose statistics are not those the policy meets at evaluation.
     freeze_norm: bool = False
+    #: How a run's kept weights (``best.safetensors``) were chosen, in the model card's words.
+    selection: ClassVar[str] = "highest validation mean score (val seeds 400+i), latest on ties"
 
     def __post_init__(self) -> None:
         if self.prefix_dtype not in PREFIX_DTYPE_NAMES:

@@ -28,7 +28,6 @@ from cortexmt.runfolder import CsvLog, peak_rss_gb, recorded_command
 #: The work folder's resume file (optimiser, epoch, configuration); its presence means a run.
 STATE_FILE = "state.safetensors"
 LOG_FIELDS = ("epoch", "loss", "seconds", "peak_rss_gb", "val_tasks_avg")
-SELECTION = "highest validation mean score (val seeds 400+i), latest on ties"
 
 
 class TrainingError(RuntimeError):
@@ -255,10 +254,11 @@ def plot_validation(workdir: Path, image: Path) -> None:
     plt.close(figure)
 
 
-def export_checkpoint(best: Path, export: Path, workdir: Path, selection: str = SELECTION):
+def export_checkpoint(best: Path, export: Path, workdir: Path, selection: str):
     """Copies ``best`` to ``export`` with its model card (``<export>.json``): how it was made,
     from the run's own records (command, configuration, commit, per-epoch loss, time, memory
-    and validation scores). Returns the card's path."""
+    and validation scores) and how its epoch was kept (``selection``: the ``selection`` of
+    the run's training configuration). Returns the card's path."""
     import hashlib
 
     from cortexmt.policies.imitation.policy_files import read_metadata, trained_observation

@@ -41,6 +41,10 @@ class SingleTaskTrainConfig:
     #: Nothing is selected: the heads kept are those after ``epochs`` (so a run whose record
     #: predates the kept epoch's field kept that one).
     keeps_last_epoch: ClassVar[bool] = True
+    #: How the kept weights were chosen, in the model card's words.
+    selection: ClassVar[str] = (
+        "none: the heads after the last epoch; one validation run scores them"
+    )
 
     def __post_init__(self) -> None:
         check_counts(self, ("epochs", "batch_size", "val_episodes"))

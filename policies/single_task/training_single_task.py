@@ -30,8 +30,6 @@ from cortexmt.policies.single_task.modeling_single_task import SingleTaskPolicie
 from cortexmt.provenance import git_commit
 from cortexmt.runfolder import peak_rss_gb
 
-SELECTION = "none: the heads after the last epoch; one validation run scores them"
-
 
 def train_single_task(
     policies: SingleTaskPolicies,
