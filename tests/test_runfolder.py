@@ -69,4 +69,11 @@ def test_every_shipped_model_card_describes_its_file(card_path):
         assert hashlib.sha256(shipped.read_bytes()).hexdigest() == card["sha256"]
     assert card["command"].startswith("cortexmt-")
     assert "/root/" not in card["command"] and "/work/" not in card["command"]  # portable
-    assert len(shipped_cards()) == 6  # four agents (rows (a), (b), (d), (f)), two encoders
+
+
+def test_every_shipped_weights_file_has_one_model_card():
+    """A decoder ships beside its encoder, whose card describes the pair."""
+    named = [json.loads(p.read_text())["name"] for p in shipped_cards()]
+    weights = shipped_cards()[0].parent.glob("*.safetensors")
+    shipped = sorted(p.name for p in weights if not p.name.endswith("-decoder.safetensors"))
+    assert sorted(named) == shipped
