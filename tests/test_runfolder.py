@@ -47,11 +47,11 @@ def test_model_cards_share_one_schema(tmp_path):
     assert card["command"] == "cortexmt-train --init-from ~/.cache/cortexmt/w --workdir /data/run"
 
 
-def shipped_cards():
-    from pathlib import Path
+SHIPPED_WEIGHTS = Path(__file__).resolve().parent.parent / "policies" / "weights"
 
-    weights = Path(__file__).resolve().parent.parent / "policies" / "weights"
-    return sorted(p for p in weights.glob("*.json") if not p.name.endswith("-eval.json"))
+
+def shipped_cards():
+    return sorted(p for p in SHIPPED_WEIGHTS.glob("*.json") if not p.name.endswith("-eval.json"))
 
 
 @pytest.mark.parametrize("card_path", shipped_cards(), ids=lambda p: p.name)
@@ -74,6 +74,6 @@ def test_every_shipped_model_card_describes_its_file(card_path):
 def test_every_shipped_weights_file_has_one_model_card():
     """A decoder ships beside its encoder, whose card describes the pair."""
     named = [json.loads(p.read_text())["name"] for p in shipped_cards()]
-    weights = shipped_cards()[0].parent.glob("*.safetensors")
+    weights = SHIPPED_WEIGHTS.glob("*.safetensors")
     shipped = sorted(p.name for p in weights if not p.name.endswith("-decoder.safetensors"))
     assert sorted(named) == shipped

@@ -42,7 +42,6 @@ def test_job_names_are_unique_and_every_need_is_made_earlier_or_committed():
     assert len(names) == len(set(names))
 
 
-
 def test_a_training_job_is_done_only_once_its_validation_has_kept_an_epoch():
     """A run writes its epoch file before validating it; marking a job done by that file
     let a validation cut short pass as finished (the runner would never resume it), so
@@ -52,6 +51,7 @@ def test_a_training_job_is_done_only_once_its_validation_has_kept_an_epoch():
         if program == "cortexmt-train":
             workdir = argv[argv.index("--workdir") + 1]
             assert creates.replace("$H", "/h") == f"{workdir}/best.safetensors", name
+
 
 @pytest.mark.parametrize("name, command", [(row[0], row[3]) for row in jobs()])
 def test_every_planned_command_is_accepted_by_its_cli(name, command):
