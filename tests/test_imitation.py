@@ -176,3 +176,22 @@ def test_an_unreadable_stored_file_is_computed_again(data, small_encoder, tmp_pa
     again = features.encode_frames_once(encoder, data.frames, progress=False, store=tmp_path)
     torch.testing.assert_close(again.patches, first.patches, rtol=0, atol=0)
     assert path.stat().st_size > 100  # written again, whole
+
+
+@pytest.mark.parametrize("agent", ["single-task-cls", "adapters"])
+def test_an_exported_card_says_how_its_agents_run_kept_the_weights(agent, tmp_path, monkeypatch):
+    import cortexmt.cli.train as train_cli
+    import cortexmt.policies.imitation.training as training
+    from cortexmt.policies import train_config_class
+
+    exported = {}
+    monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks, observation: "data")
+    monkeypatch.setattr(train_cli, "_train", lambda agent, cfg, data, wd, runtime: wd / "best")
+    monkeypatch.setattr(
+        training, "export_checkpoint", lambda *args: exported.update(args=args) or "card"
+    )
+    argv = ["--agent", agent, "--tasks", "adroit-pen", "--workdir", str(tmp_path / "run")]
+    assert train_cli.main([*argv, "--export", str(tmp_path / "w.safetensors")]) == 0
+    selection = exported["args"][-1]
+    assert selection == train_config_class(agent).selection
+    assert selection.startswith("none") == (agent == "single-task-cls")  # (a) keeps its last

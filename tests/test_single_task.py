@@ -71,25 +71,6 @@ def test_training_cli_gives_row_a_its_own_defaults(tmp_path, monkeypatch):
     assert (tmp_path / "command.txt").read_text().startswith("cortexmt-train --agent single")
 
 
-@pytest.mark.parametrize("agent", ["single-task-cls", "adapters"])
-def test_an_exported_card_says_how_its_agents_run_kept_the_weights(agent, tmp_path, monkeypatch):
-    import cortexmt.cli.train as train_cli
-    import cortexmt.policies.imitation.training as training
-    from cortexmt.policies import train_config_class
-
-    exported = {}
-    monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks, observation: "data")
-    monkeypatch.setattr(train_cli, "_train", lambda agent, cfg, data, wd, runtime: wd / "best")
-    monkeypatch.setattr(
-        training, "export_checkpoint", lambda *args: exported.update(args=args) or "card"
-    )
-    argv = ["--agent", agent, "--tasks", "adroit-pen", "--workdir", str(tmp_path / "run")]
-    assert train_cli.main([*argv, "--export", str(tmp_path / "w.safetensors")]) == 0
-    selection = exported["args"][-1]
-    assert selection == train_config_class(agent).selection
-    assert selection.startswith("none") == (agent == "single-task-cls")  # (a) keeps its last
-
-
 def test_each_training_seed_starts_the_heads_from_its_own_weights(
     data, small_encoder, tmp_path, monkeypatch
 ):
