@@ -1,12 +1,15 @@
 """The Table 1 run plan (``runs/table1/plan.tsv``) and its runner: every planned command is
 one the CLIs accept, every job's needs are made by an earlier job (or are committed), and
-the runner runs each job once, in dependency order, from two processes at once."""
+the runner runs each job once, in dependency order, from two processes at once, and stops
+with its whole job."""
 
 from __future__ import annotations
 
 import os
 import shlex
+import signal
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -104,12 +107,15 @@ def test_the_known_task_test_runs_cover_every_row_of_table_1():
     assert counts == {"a": 3, "b": 3, "c": 1, "d": 3, "e": 1, "f": 3, "g": 3, "h": 3, None: 3}
 
 
-def run(plan, home, *extra, path=None, cwd=None, done_in=None):
+def run(plan, home, *extra, path=None, cwd=None, done_in=None, ignoring_sigint=False):
+    """The runner on ``plan``; ``ignoring_sigint``: started as ``nohup ... &`` from a script
+    starts it, with SIGINT ignored (which its jobs inherit)."""
     env = {**os.environ, "TABLE1_PLAN": str(plan), "CORTEXMT_HOME": str(home)}
     if path is not None:  # programs found first (stand-ins for the CLIs)
         env["PATH"] = f"{path}{os.pathsep}{env['PATH']}"
     if done_in is not None:
         env["TABLE1_DONE_IN"] = str(done_in)
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignoring_sigint else None
     return subprocess.Popen(
         ["bash", str(RUNNER), *extra],
         env=env,
@@ -117,6 +123,7 @@ def run(plan, home, *extra, path=None, cwd=None, done_in=None):
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
+        preexec_fn=ignore,
     )
 
 
@@ -255,3 +262,60 @@ def test_a_job_that_ends_without_making_its_mark_stops_the_runner(tmp_path):
     output = run(plan, home).communicate(timeout=60)[0]  # it was taken again and again
     assert f"stopping: unmarked exited 0 without making {home}/never" in output
     assert output.count("start unmarked") == 1 and not (home / "l").exists()
+
+
+def live_processes_of_group(pgid, wait_s=10):
+    """The pids of the process group that are neither gone nor zombies (a zombie, dead but
+    not yet reaped by init, still counts for ``killpg``), after up to ``wait_s`` for them."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        live = []
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[2]) == pgid and fields[0] not in "ZX":
+                live.append(int(stat.parent.name))
+        if not live or time.monotonic() > deadline:
+            return live
+        time.sleep(0.2)
+
+
+@pytest.mark.parametrize("how", ["--stop", "Ctrl-C"])
+def test_stopping_a_runner_stops_its_whole_job_and_starts_no_other(tmp_path, how):
+    home, plan = tmp_path / "home", tmp_path / "plan.tsv"
+    group = home / "group"  # the job's shell writes its pid, its process group's id
+    write_plan(
+        plan,
+        [
+            ("long", "-", "$H/long", f"echo $$ > {group}; sleep 120; touch $H/long"),
+            ("next", "-", "$H/next", "touch $H/next"),
+        ],
+    )
+    # Started from a script in the background, the runner and its jobs ignore SIGINT: only
+    # --stop reaches them; Ctrl-C is for a runner in a terminal's foreground.
+    runner = run(plan, home, ignoring_sigint=how == "--stop")
+    deadline = time.monotonic() + 30
+    while not (group.exists() and group.read_text().strip()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    pgid = int(group.read_text())
+    if how == "--stop":
+        stopper = run(plan, home, "--stop").communicate(timeout=150)[0]
+        assert f"stopping long (runner {runner.pid})" in stopper
+    else:
+        runner.send_signal(signal.SIGINT)
+    output = runner.communicate(timeout=60)[0]
+    assert runner.returncode == 143 and "stopped during long" in output, output
+    assert live_processes_of_group(pgid) == []  # the sleep went with its shell
+    assert not (home / "next").exists() and not (home / "table1" / "locks" / "long").exists()
+    status = run(plan, home, "--status").communicate(timeout=30)[0].splitlines()
+    assert status == ["ready    long", "ready    next"]
+
+
+def test_stop_says_so_when_no_runner_is_running(tmp_path):
+    home, plan = tmp_path / "home", tmp_path / "plan.tsv"
+    write_plan(plan, [("job", "-", "$H/x", "touch $H/x")])
+    stopper = run(plan, home, "--stop")
+    assert stopper.communicate(timeout=30)[0] == "no runner is running\n"
+    assert stopper.returncode == 0 and not (home / "x").exists()

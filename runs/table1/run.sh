@@ -8,6 +8,14 @@
 #   runs/table1/run.sh            run jobs until none is left that can start
 #   runs/table1/run.sh --status   say which jobs are done, running (with their progress bar),
 #                                 ready (with the batches an interrupted run journalled) or waiting
+#   runs/table1/run.sh --stop     stop every runner and the job it runs, keeping what they
+#                                 made; the same as a SIGTERM or Ctrl-C to one runner
+#
+# A runner stops its job with SIGTERM, sent to the job's process group: a job started in the
+# background by a script (nohup ... &) inherits SIGINT ignored, so Ctrl-C or SIGINT never
+# reached it, and a runner killed alone left its job running. SIGTERM loses no more than the
+# work in hand: an evaluation's finished batches are in its journal, a training run's epochs
+# in its workdir.
 #
 # Run it from the root of a detached worktree of the commit the results are to record, with
 # that worktree's venv on PATH. $CORTEXMT_HOME (default ~/.cache/cortexmt) holds datasets,
@@ -120,24 +128,67 @@ next_job() {  # the first ready job this process could lock, as "name<TAB>create
     return 1
 }
 
-if [ "${1:-}" = "--status" ]; then status; exit 0; fi
+stop_runners() {  # every runner holding a lock, and so its job; returns once they are gone
+    local lock pid stopped=()
+    for lock in "$LOCKS"/*/; do
+        pid="$(cat "$lock/pid" 2>/dev/null)" || continue
+        kill -TERM "$pid" 2>/dev/null || continue
+        echo "stopping $(basename "$lock") (runner $pid)"
+        stopped+=("$lock")
+    done
+    [ ${#stopped[@]} -gt 0 ] || { echo "no runner is running"; return 0; }
+    for _ in $(seq 600); do  # a runner releases its lock once its job has ended
+        for lock in "${stopped[@]}"; do lock_held "$(basename "$lock")" && break; lock=""; done
+        [ -z "$lock" ] && return 0
+        sleep 0.2
+    done
+    echo "still running after 120 s: ${stopped[*]}"
+    return 1
+}
 
-while job="$(next_job)"; do
+if [ "${1:-}" = "--status" ]; then status; exit 0; fi
+if [ "${1:-}" = "--stop" ]; then stop_runners; exit; fi
+
+stopping="" job_pid=""
+stop_job() {  # the TERM or INT handler: no job is started after it; the running one is stopped
+    stopping=1
+    [ -n "$job_pid" ] && kill -TERM -- "-$job_pid" 2>/dev/null
+}
+trap stop_job TERM INT
+
+while [ -z "$stopping" ] && job="$(next_job)"; do
     name="${job%%$'\t'*}"
     job="${job#*$'\t'}"
     creates="${job%%$'\t'*}"
     planned="${job#*$'\t'}"
     command="$(expand "$planned")"
+    [ -n "$stopping" ] && { rm -rf "$LOCKS/$name"; break; }  # stopped while it chose
     echo "$(date -u +%FT%TZ) start $name: $command"
     start=$(date +%s)
-    bash -c "$command" >> "$LOGS/$name.log" 2>&1
+    # Its own process group (setsid), so that stopping it reaches every process of a
+    # compound command; the runner waits in the background, where a signal interrupts it.
+    setsid bash -c "$command" >> "$LOGS/$name.log" 2>&1 < /dev/null &
+    job_pid=$!
+    wait "$job_pid"
     rc=$?
+    if [ -n "$stopping" ]; then  # the stop interrupted that wait: the job's own end
+        wait "$job_pid"
+        ended=$?
+        [ $ended -eq 127 ] || rc=$ended  # 127: it had ended before the stop
+    fi
+    job_pid=""
     echo "$(date -u +%FT%TZ) end $name: exit $rc after $(( $(date +%s) - start )) s (log: $LOGS/$name.log)"
+    if [ -n "$stopping" ]; then
+        rm -rf "$LOCKS/$name"
+        echo "stopped during $name: rerun the runner to go on"
+        exit 143
+    fi
     [ $rc -eq 0 ] && [[ "$command" == cortexmt-train* ]] && record_training "$name" "$planned"
     rm -rf "$LOCKS/$name"
     [ $rc -eq 0 ] || { echo "stopping: $name failed"; exit $rc; }
     # Else it would be taken again, and again: a plan whose mark is not what the job makes.
     all_exist "$creates" || { echo "stopping: $name exited 0 without making $(expand "$creates")"; exit 1; }
 done
+[ -n "$stopping" ] && { echo "stopped before starting a job"; exit 143; }
 echo "$(date -u +%FT%TZ) no job left that can start"
 status | grep -v '^done' || true
