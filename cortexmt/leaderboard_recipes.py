@@ -66,9 +66,7 @@ def kept_epoch(agent: str, training: dict, train: dict) -> int | None:
     """The epoch a run's weights were kept at; for an agent that keeps its last epoch, a
     record without it kept ``epochs``."""
     epoch = training.get("epoch")
-    keeps_last = agent in TRAIN_CONFIGS and getattr(
-        train_config_class(agent), "keeps_last_epoch", False
-    )
+    keeps_last = agent in TRAIN_CONFIGS and train_config_class(agent).keeps_last_epoch
     return train.get("epochs") if epoch is None and keeps_last else epoch
 
 

@@ -45,15 +45,21 @@ def test_job_names_are_unique_and_every_need_is_made_earlier_or_committed():
     assert len(names) == len(set(names))
 
 
-def test_a_training_job_is_done_only_once_its_validation_has_kept_an_epoch():
+def test_a_training_job_is_done_only_once_its_validation_has_ended():
     """A run writes its epoch file before validating it; marking a job done by that file
-    let a validation cut short pass as finished (the runner would never resume it), so
-    every training job is marked by ``best.safetensors``, which the validation writes."""
+    let a validation cut short pass as finished (the runner would never resume it). So a
+    job is marked by what its validation writes last: ``best.safetensors`` for a run that
+    validates to choose its epoch, ``val.json`` for one that keeps its last epoch (which
+    is saved as ``best.safetensors`` before it is validated)."""
+    from cortexmt.policies import train_config_class
+
     for name, _, creates, command in jobs():
         program, argv = arguments(command)
         if program == "cortexmt-train":
             workdir = argv[argv.index("--workdir") + 1]
-            assert creates.replace("$H", "/h") == f"{workdir}/best.safetensors", name
+            agent = argv[argv.index("--agent") + 1]
+            last = "val.json" if train_config_class(agent).keeps_last_epoch else "best.safetensors"
+            assert creates.replace("$H", "/h") == f"{workdir}/{last}", name
 
 
 @pytest.mark.parametrize("name, command", [(row[0], row[3]) for row in jobs()])

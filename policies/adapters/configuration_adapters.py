@@ -166,6 +166,8 @@ class AdaptersTrainConfig:
     #: instead of normalising over the batch: such batches are runs of ``chunk`` consecutive
     #: samples, whose statistics are not those the policy meets at evaluation.
     freeze_norm: bool = False
+    #: Validation chooses the epoch kept: ``best.safetensors`` is written once it has scored.
+    keeps_last_epoch: ClassVar[bool] = False
     #: How a run's kept weights (``best.safetensors``) were chosen, in the model card's words.
     selection: ClassVar[str] = "highest validation mean score (val seeds 400+i), latest on ties"
 
