@@ -113,15 +113,16 @@ def test_the_known_task_test_runs_cover_every_row_of_table_1():
     assert counts == {"a": 3, "b": 3, "c": 1, "d": 3, "e": 1, "f": 3, "g": 3, "h": 3, None: 3}
 
 
-def run(plan, home, *extra, path=None, cwd=None, done_in=None, ignoring_sigint=False):
-    """The runner on ``plan``; ``ignoring_sigint``: started as ``nohup ... &`` from a script
-    starts it, with SIGINT ignored (which its jobs inherit)."""
+def run(plan, home, *extra, path=None, cwd=None, done_in=None, sigint=None):
+    """The runner on ``plan``; ``sigint``: its SIGINT disposition, ``signal.SIG_IGN`` as a
+    script's ``nohup ... &`` starts it (its jobs inherit it), ``signal.SIG_DFL`` as a
+    terminal's foreground starts it (else: this process's, which a CI may have ignored)."""
     env = {**os.environ, "TABLE1_PLAN": str(plan), "CORTEXMT_HOME": str(home)}
     if path is not None:  # programs found first (stand-ins for the CLIs)
         env["PATH"] = f"{path}{os.pathsep}{env['PATH']}"
     if done_in is not None:
         env["TABLE1_DONE_IN"] = str(done_in)
-    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if ignoring_sigint else None
+    disposition = None if sigint is None else (lambda: signal.signal(signal.SIGINT, sigint))
     return subprocess.Popen(
         ["bash", str(RUNNER), *extra],
         env=env,
@@ -129,7 +130,7 @@ def run(plan, home, *extra, path=None, cwd=None, done_in=None, ignoring_sigint=F
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        preexec_fn=ignore,
+        preexec_fn=disposition,
     )
 
 
@@ -301,7 +302,7 @@ def test_stopping_a_runner_stops_its_whole_job_and_starts_no_other(tmp_path, how
     )
     # Started from a script in the background, the runner and its jobs ignore SIGINT: only
     # --stop reaches them; Ctrl-C is for a runner in a terminal's foreground.
-    runner = run(plan, home, ignoring_sigint=how == "--stop")
+    runner = run(plan, home, sigint=signal.SIG_IGN if how == "--stop" else signal.SIG_DFL)
     deadline = time.monotonic() + 30
     while not (group.exists() and group.read_text().strip()) and time.monotonic() < deadline:
         time.sleep(0.1)
