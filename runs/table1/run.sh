@@ -152,7 +152,10 @@ if [ "${1:-}" = "--stop" ]; then stop_runners; exit; fi
 stopping="" job_pid=""
 stop_job() {  # the TERM or INT handler: no job is started after it; the running one is stopped
     stopping=1
-    [ -n "$job_pid" ] && kill -TERM -- "-$job_pid" 2>/dev/null
+    [ -n "$job_pid" ] && stop_group "$job_pid"
+}
+stop_group() {  # its group; the process alone if it has not made its group yet
+    kill -TERM -- "-$1" 2>/dev/null || kill -TERM "$1" 2>/dev/null
 }
 trap stop_job TERM INT
 
@@ -169,6 +172,7 @@ while [ -z "$stopping" ] && job="$(next_job)"; do
     # compound command; the runner waits in the background, where a signal interrupts it.
     setsid bash -c "$command" >> "$LOGS/$name.log" 2>&1 < /dev/null &
     job_pid=$!
+    [ -n "$stopping" ] && stop_group "$job_pid"  # stopped as it started
     wait "$job_pid"
     rc=$?
     if [ -n "$stopping" ]; then  # the stop interrupted that wait: the job's own end
