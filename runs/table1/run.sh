@@ -182,13 +182,9 @@ while [ -z "$stopping" ] && job="$(next_job)"; do
     fi
     job_pid=""
     echo "$(date -u +%FT%TZ) end $name: exit $rc after $(( $(date +%s) - start )) s (log: $LOGS/$name.log)"
-    if [ -n "$stopping" ]; then
-        rm -rf "$LOCKS/$name"
-        echo "stopped during $name: rerun the runner to go on"
-        exit 143
-    fi
     [ $rc -eq 0 ] && [[ "$command" == cortexmt-train* ]] && record_training "$name" "$planned"
     rm -rf "$LOCKS/$name"
+    [ -z "$stopping" ] || { echo "stopped during $name: rerun the runner to go on"; exit 143; }
     [ $rc -eq 0 ] || { echo "stopping: $name failed"; exit $rc; }
     # Else it would be taken again, and again: a plan whose mark is not what the job makes.
     all_exist "$creates" || { echo "stopping: $name exited 0 without making $(expand "$creates")"; exit 1; }
