@@ -128,18 +128,24 @@ next_job() {  # the first ready job this process could lock, as "name<TAB>create
     return 1
 }
 
+any_held() {  # any_held NAME...: one of these jobs' locks is still held by a live process
+    local name
+    for name in "$@"; do lock_held "$name" && return 0; done
+    return 1
+}
+
 stop_runners() {  # every runner holding a lock, and so its job; returns once they are gone
-    local lock pid stopped=()
+    local lock pid name stopped=()
     for lock in "$LOCKS"/*/; do
+        name="$(basename "$lock")"
         pid="$(cat "$lock/pid" 2>/dev/null)" || continue
         kill -TERM "$pid" 2>/dev/null || continue
-        echo "stopping $(basename "$lock") (runner $pid)"
-        stopped+=("$lock")
+        echo "stopping $name (runner $pid)"
+        stopped+=("$name")
     done
     [ ${#stopped[@]} -gt 0 ] || { echo "no runner is running"; return 0; }
-    for _ in $(seq 600); do  # a runner releases its lock once its job has ended
-        for lock in "${stopped[@]}"; do lock_held "$(basename "$lock")" && break; lock=""; done
-        [ -z "$lock" ] && return 0
+    for _ in $(seq 600); do  # a runner releases its lock once its job has ended: 120 s
+        any_held "${stopped[@]}" || return 0
         sleep 0.2
     done
     echo "still running after 120 s: ${stopped[*]}"
@@ -150,12 +156,12 @@ if [ "${1:-}" = "--status" ]; then status; exit 0; fi
 if [ "${1:-}" = "--stop" ]; then stop_runners; exit; fi
 
 stopping="" job_pid=""
+stop_group() {  # its group; the process alone if it has not made its group yet
+    kill -TERM -- "-$1" 2>/dev/null || kill -TERM "$1" 2>/dev/null
+}
 stop_job() {  # the TERM or INT handler: no job is started after it; the running one is stopped
     stopping=1
     [ -n "$job_pid" ] && stop_group "$job_pid"
-}
-stop_group() {  # its group; the process alone if it has not made its group yet
-    kill -TERM -- "-$1" 2>/dev/null || kill -TERM "$1" 2>/dev/null
 }
 trap stop_job TERM INT
 
