@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from agent_packages import install_agent_package
+from waiting import wait_until
 
 from cortexmt.catalogue import ObservationConfig
 from cortexmt.cli.eval import main as eval_main
@@ -315,13 +316,6 @@ def _running(pid: int) -> bool:
         return True
 
 
-def _wait_until(condition, seconds: float, why) -> None:
-    deadline = time.monotonic() + seconds
-    while not condition():
-        assert time.monotonic() < deadline, why()
-        time.sleep(0.05)
-
-
 @pytest.mark.parametrize("stop", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
 def test_a_stopped_run_stops_its_workers(agents, tmp_path, stop):
     """``cortexmt-eval`` stopped (or killed, as by the out-of-memory killer) while both
@@ -336,11 +330,11 @@ def test_a_stopped_run_stops_its_workers(agents, tmp_path, stop):
     run = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     workers: list[int] = []
     try:
-        _wait_until(lambda: len(list(pids.iterdir())) == 2, 120, lambda: run.stderr.read())
+        wait_until(lambda: len(list(pids.iterdir())) == 2, 120, lambda: run.stderr.read())
         workers = [int(p.name) for p in pids.iterdir()]
         run.send_signal(stop)
         run.wait(timeout=30)
-        _wait_until(lambda: not any(map(_running, workers)), 5, lambda: "workers play on")
+        wait_until(lambda: not any(map(_running, workers)), 5, lambda: "workers play on")
     finally:
         for pid in filter(_running, workers):
             os.kill(pid, signal.SIGKILL)  # only what this test started

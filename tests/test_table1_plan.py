@@ -9,10 +9,10 @@ import os
 import shlex
 import signal
 import subprocess
-import time
 from pathlib import Path
 
 import pytest
+from waiting import wait_until
 
 from cortexmt.cli import eval as eval_cli
 from cortexmt.cli import train as train_cli
@@ -271,22 +271,18 @@ def test_a_job_that_ends_without_making_its_mark_stops_the_runner(tmp_path):
     assert output.count("start unmarked") == 1 and not (home / "l").exists()
 
 
-def live_processes_of_group(pgid, wait_s=10):
+def live_processes_of_group(pgid):
     """The pids of the process group that are neither gone nor zombies (a zombie, dead but
-    not yet reaped by init, still counts for ``killpg``), after up to ``wait_s`` for them."""
-    deadline = time.monotonic() + wait_s
-    while True:
-        live = []
-        for stat in Path("/proc").glob("[0-9]*/stat"):
-            try:
-                fields = stat.read_text().rsplit(")", 1)[1].split()
-            except OSError:
-                continue
-            if int(fields[2]) == pgid and fields[0] not in "ZX":
-                live.append(int(stat.parent.name))
-        if not live or time.monotonic() > deadline:
-            return live
-        time.sleep(0.2)
+    not yet reaped by init, still counts for ``killpg``)."""
+    live = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid and fields[0] not in "ZX":
+            live.append(int(stat.parent.name))
+    return live
 
 
 @pytest.mark.parametrize("how", ["--stop", "Ctrl-C"])
@@ -303,9 +299,7 @@ def test_stopping_a_runner_stops_its_whole_job_and_starts_no_other(tmp_path, how
     # Started from a script in the background, the runner and its jobs ignore SIGINT: only
     # --stop reaches them; Ctrl-C is for a runner in a terminal's foreground.
     runner = run(plan, home, sigint=signal.SIG_IGN if how == "--stop" else signal.SIG_DFL)
-    deadline = time.monotonic() + 30
-    while not (group.exists() and group.read_text().strip()) and time.monotonic() < deadline:
-        time.sleep(0.1)
+    wait_until(lambda: group.exists() and group.stat().st_size, 30, lambda: "no pid from the job")
     pgid = int(group.read_text())
     if how == "--stop":
         stopper = run(plan, home, "--stop").communicate(timeout=150)[0]
@@ -314,7 +308,8 @@ def test_stopping_a_runner_stops_its_whole_job_and_starts_no_other(tmp_path, how
         runner.send_signal(signal.SIGINT)
     output = runner.communicate(timeout=60)[0]
     assert runner.returncode == 143 and "stopped during long" in output, output
-    assert live_processes_of_group(pgid) == []  # the sleep went with its shell
+    left = lambda: live_processes_of_group(pgid)  # noqa: E731 - the sleep goes with its shell
+    wait_until(lambda: not left(), 10, lambda: f"left running: {left()}")
     assert not (home / "next").exists() and not (home / "table1" / "locks" / "long").exists()
     status = run(plan, home, "--status").communicate(timeout=30)[0].splitlines()
     assert status == ["ready    long", "ready    next"]
