@@ -155,6 +155,92 @@ def test_resume_ends_where_an_uninterrupted_run_ends(data, small_encoder, tmp_pa
         assert torch.equal(value, resumed.policy.state_dict()[key]), key
 
 
+def _train_to_the_end(trainer) -> list[list[float]]:
+    """The rest of ``trainer``'s run as :func:`run_epochs` takes it (no validation): the
+    losses of the steps of each epoch trained."""
+    losses = []
+    while trainer.epoch < trainer.config.epochs:
+        trainer.train_epoch(progress=False)
+        trainer.save()
+        losses.append(trainer.step_losses)
+    return losses
+
+
+@pytest.mark.parametrize("cut_at_step", [5, 11])  # step 5 of epoch 1 (of 6 steps), of epoch 2
+def test_an_epoch_cut_short_resumes_where_an_uninterrupted_one_ends(
+    data, small_encoder, tmp_path, monkeypatch, cut_at_step
+):
+    from cortexmt.policies.adapters import training_adapters
+    from cortexmt.policies.adapters.training_adapters import AdaptersTrainer as Trainer
+
+    run = config(steps_per_epoch=6)
+    straight = Trainer(run, data, tmp_path / "a", small_encoder, checkpoint_every=0)
+    straight_losses = _train_to_the_end(straight)
+    assert not (tmp_path / "a" / "partial.safetensors").exists()
+
+    step, calls = training_adapters.imitation_step, []
+
+    def cut(*args):  # a run stopped during step ``cut_at_step`` (steps counted from 1)
+        calls.append(1)
+        if len(calls) == cut_at_step:
+            raise KeyboardInterrupt
+        return step(*args)
+
+    monkeypatch.setattr(training_adapters, "imitation_step", cut)
+    with pytest.raises(KeyboardInterrupt):
+        _train_to_the_end(Trainer(run, data, tmp_path / "b", small_encoder, checkpoint_every=2))
+    monkeypatch.setattr(training_adapters, "imitation_step", step)
+    partial = tmp_path / "b" / "partial.safetensors"
+    assert partial.exists()  # saved after step 4 of the epoch under way
+
+    resumed = Trainer(run, data, tmp_path / "b", small_encoder, checkpoint_every=2)
+    finished = (cut_at_step - 1) // 6  # epochs done before the cut
+    assert resumed.resume_or_start() == (finished > 0)  # an epoch's checkpoint to go on from
+    assert resumed.epoch == finished and resumed._resume_at[0] == 4
+    # The cut epoch's losses hold the steps taken before the cut, as the straight run's do.
+    assert _train_to_the_end(resumed) == straight_losses[finished:]
+    for key, value in straight.policy.state_dict().items():
+        assert torch.equal(value, resumed.policy.state_dict()[key]), key
+    assert not partial.exists()  # removed once its epoch's checkpoint was written
+
+
+def test_an_epoch_cut_short_of_another_run_is_refused_and_a_stale_one_ignored(
+    data, small_encoder, tmp_path
+):
+    from cortexmt.policies.adapters.training_adapters import AdaptersTrainer as Trainer
+
+    run, partial = config(steps_per_epoch=6), tmp_path / "partial.safetensors"
+    with pytest.raises(ValueError, match="checkpoint_every must be >= 0 steps, got -1"):
+        Trainer(run, data, tmp_path, small_encoder, checkpoint_every=-1)
+    trainer = Trainer(run, data, tmp_path, small_encoder)
+    trainer._save_partial(4, [1.0] * 4)
+    with pytest.raises(TrainingError, match="other lr; use a new --workdir"):
+        Trainer(config(steps_per_epoch=6, lr=1e-2), data, tmp_path, small_encoder).resume_or_start()
+    with pytest.raises(TrainingError, match="other steps_per_epoch; use a new --workdir"):
+        Trainer(config(steps_per_epoch=4), data, tmp_path, small_encoder).resume_or_start()
+    kept = partial.read_bytes()
+    trainer._save_partial(6, [1.0] * 6)  # more steps than the epoch has
+    with pytest.raises(TrainingError, match="other steps per epoch than its 6 taken"):
+        Trainer(run, data, tmp_path, small_encoder).resume_or_start()
+    partial.write_bytes(b"not safetensors")
+    with pytest.raises(TrainingError, match="unreadable run state"):
+        Trainer(run, data, tmp_path, small_encoder).resume_or_start()
+    trainer.train_epoch(progress=False)
+    trainer.save()
+    assert not partial.exists()
+    partial.write_bytes(kept)  # as if a crash came between the epoch's save and the removal
+    later = Trainer(run, data, tmp_path, small_encoder)
+    assert later.resume_or_start() and later.epoch == 1 and later._resume_at is None
+
+
+def test_training_cli_checks_checkpoint_every(capsys):
+    from cortexmt.cli.train import main
+
+    with pytest.raises(SystemExit):
+        main(["--checkpoint-every", "-3"])
+    assert "--checkpoint-every must be a number of steps >= 0, got -3" in capsys.readouterr().err
+
+
 def test_run_keeps_the_best_validated_epoch_and_exports_a_model_card(
     data, small_encoder, tmp_path, monkeypatch
 ):

@@ -186,7 +186,9 @@ def test_an_exported_card_says_how_its_agents_run_kept_the_weights(agent, tmp_pa
 
     exported = {}
     monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks, observation: "data")
-    monkeypatch.setattr(train_cli, "_train", lambda agent, cfg, data, wd, runtime: wd / "best")
+    monkeypatch.setattr(
+        train_cli, "_train", lambda agent, cfg, data, wd, runtime, every: wd / "best"
+    )
     monkeypatch.setattr(
         training, "export_checkpoint", lambda *args: exported.update(args=args) or "card"
     )

@@ -38,7 +38,13 @@ def test_single_task_policies_train_save_and_act(data, small_encoder, tmp_path):
 
 @pytest.mark.parametrize(
     "option",
-    [["--chunk", "1"], ["--warmup-epochs", "2"], ["--preset", "no-adapters"], ["--val-every", "3"]],
+    [
+        ["--chunk", "1"],
+        ["--warmup-epochs", "2"],
+        ["--preset", "no-adapters"],
+        ["--val-every", "3"],
+        ["--checkpoint-every", "100"],
+    ],
 )
 def test_training_cli_refuses_adapters_options_for_row_a(option, capsys, monkeypatch):
     import cortexmt.datasets as datasets
@@ -62,7 +68,7 @@ def test_training_cli_gives_row_a_its_own_defaults(tmp_path, monkeypatch):
     seen = {}
     monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks, observation: "data")
     monkeypatch.setattr(
-        train_cli, "_train", lambda agent, cfg, data, wd, runtime: seen.update(cfg=cfg)
+        train_cli, "_train", lambda agent, cfg, data, wd, runtime, every: seen.update(cfg=cfg)
     )
     argv = ["--agent", "single-task-cls", "--tasks", "adroit-pen", "--lr", "0.01"]
     assert train_cli.main([*argv, "--workdir", str(tmp_path)]) == 0

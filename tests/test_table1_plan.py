@@ -242,6 +242,27 @@ def test_a_finished_training_runs_record_is_kept_beside_the_plan(tmp_path):
     assert hashes == {"best.safetensors": hashlib.sha256(b"w").hexdigest()}
 
 
+def test_a_recorded_training_run_whose_weights_are_gone_is_not_trained_again(tmp_path):
+    home, plan = tmp_path / "home", tmp_path / "plan.tsv"
+    write_plan(
+        plan,
+        [
+            ("trained", "-", "$H/run/best.safetensors", "touch trained-again"),
+            ("its-test", "$H/run/best.safetensors", "$H/t.json", "touch $H/t.json"),
+        ],
+    )
+    (tmp_path / "trained").mkdir()
+    (tmp_path / "trained" / "checkpoints.sha256.json").write_text("{}")
+    runner = run(plan, home, cwd=tmp_path)
+    assert runner.wait(timeout=60) == 0, runner.stdout.read()
+    assert not (tmp_path / "trained-again").exists()
+    status = run(plan, home, "--status").communicate(timeout=30)[0].splitlines()
+    assert status == [
+        "done     trained (recorded; $H/run/best.safetensors is gone)",
+        "waiting  its-test (needs $H/run/best.safetensors)",
+    ]
+
+
 def test_a_results_file_already_in_the_main_checkout_is_not_played_again(tmp_path):
     home, plan = tmp_path / "home", tmp_path / "plan.tsv"
     worktree, main = tmp_path / "worktree", tmp_path / "main"

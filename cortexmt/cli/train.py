@@ -51,6 +51,7 @@ ADAPTERS_ONLY = {
     "--middle-lr": "middle_lr",
     "--prefix-dtype": "prefix_dtype",
     "--freeze-norm": "freeze_norm",
+    "--checkpoint-every": "checkpoint_every",  # how the run is kept, not what it trains
 }
 SHARED = {
     "--epochs": "epochs",
@@ -137,6 +138,14 @@ def build_parser() -> argparse.ArgumentParser:
         "worker at this many): a run sharing the machine with another, e.g. 1 each of two "
         "runs on 2 cores (default: torch's own count, validation on two workers)",
     )
+    parser.add_argument(
+        "--checkpoint-every",
+        type=int,
+        default=None,
+        metavar="STEPS",
+        help="adapters: save the epoch under way every STEPS steps, so that an interrupted "
+        "run resumes from there (default 200; 0: at the ends of epochs only)",
+    )
     parser.add_argument("--workdir", type=Path, default=None)
     parser.add_argument("--export", type=Path, default=None, help="copy the best checkpoint here")
     return parser
@@ -144,7 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from cortexmt.policies.imitation.distributed import stop
-    from cortexmt.policies.imitation.training import STATE_FILE
+    from cortexmt.policies.imitation.training import PARTIAL_FILE, STATE_FILE
 
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -162,7 +171,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     values = {k: v for k, v in values.items() if v is not None}
     name = (values.get("preset") or "c-middle-c-top") if adapters else args.agent
     workdir = args.workdir or cortexmt_home() / "train" / f"{name}-s{values.get('seed', 0)}"
-    resuming = (workdir / STATE_FILE).exists()
+    resuming = (workdir / STATE_FILE).exists() or (workdir / PARTIAL_FILE).exists()
+    if args.checkpoint_every is not None and args.checkpoint_every < 0:
+        parser.error(
+            f"--checkpoint-every must be a number of steps >= 0, got {args.checkpoint_every}"
+        )
     if args.init_from and not resuming and not Path(args.init_from).is_file():
         parser.error(f"--init-from: no checkpoint at {args.init_from}")
     try:
@@ -212,7 +225,7 @@ def _run(args, argv, config, observation, workdir: Path, runtime) -> int:
         if runtime.is_main:
             command = recorded_command("cortexmt-train", argv)
             (workdir / "command.txt").write_text(command + "\n")
-        best = _train(args.agent, config, data, workdir, runtime=runtime)
+        best = _train(args.agent, config, data, workdir, runtime, args.checkpoint_every)
         if args.export and runtime.is_main:
             from cortexmt.policies.imitation.training import export_checkpoint
 
@@ -254,12 +267,18 @@ def _config(agent: str, tasks: tuple[str, ...], values: dict):
     return cls(tasks=tasks, **{k: v for k, v in values.items() if k in known})
 
 
-def _train(agent: str, config, data, workdir: Path, runtime) -> Path:
+def _train(agent: str, config, data, workdir: Path, runtime, checkpoint_every=None) -> Path:
     store = cortexmt_home() / FEATURE_STORE
     if agent == "adapters":
-        from cortexmt.policies.adapters.training_adapters import train_adapters
+        from cortexmt.policies.adapters.training_adapters import (
+            DEFAULT_CHECKPOINT_EVERY,
+            train_adapters,
+        )
 
-        return train_adapters(config, data, workdir, feature_store=store, runtime=runtime)
+        every = DEFAULT_CHECKPOINT_EVERY if checkpoint_every is None else checkpoint_every
+        return train_adapters(
+            config, data, workdir, feature_store=store, runtime=runtime, checkpoint_every=every
+        )
     from cortexmt.policies.single_task.training_single_task import run_single_task
 
     return run_single_task(config, data, workdir, feature_store=store, runtime=runtime)

@@ -8,7 +8,9 @@ what the policy's BatchNorm normalises over). While the encoder's outputs are fi
 middle adapter, or the warm-up that holds them at the identity) they are computed once for
 the whole dataset and steps read them. Randomness of step ``s`` in epoch ``k`` depends only
 on ``(seed, k, s)``; a checkpoint (weights, optimiser, epoch) is written after every epoch,
-so a resumed run ends where an uninterrupted one would. Every ``val_every`` epochs the
+and the state of the epoch under way every ``checkpoint_every`` steps (an epoch of full steps
+through the encoder takes tens of minutes on a CPU), so a run resumed after an interruption
+ends where an uninterrupted one would. Every ``val_every`` epochs the
 epoch's checkpoint is scored on validation seeds by the harness and the best is kept as
 ``best.safetensors``. Under ``torchrun`` each process trains on its share of every global
 batch (:mod:`~cortexmt.policies.imitation.distributed`) and rank 0 alone writes, logs and
@@ -39,15 +41,21 @@ from cortexmt.policies.imitation.policy_files import (
     trained_observation,
 )
 from cortexmt.policies.imitation.training import (
+    PARTIAL_FILE,
     STATE_FILE,
+    PartialEpoch,
     TrainingError,
     changed_fields,
     check_resumed_amp,
     epoch_file,
     load_optimiser,
+    optimiser_tensors,
+    read_partial_epoch,
+    restore_optimiser,
     run_epochs,
     run_log,
     save_optimiser,
+    save_partial_epoch,
     saved_run,
     score_on_validation_seeds,
     tasks_mean,
@@ -82,6 +90,10 @@ def parameter_groups(policy: AdaptersPolicy, config: AdaptersTrainConfig) -> lis
     ]
 
 
+#: Steps between saves of an epoch under way: ~2 min of full steps on the 2-core CPU.
+DEFAULT_CHECKPOINT_EVERY = 200
+
+
 class AdaptersTrainer:
     def __init__(
         self,
@@ -91,11 +103,17 @@ class AdaptersTrainer:
         encoder=None,
         feature_store: Path | None = None,
         runtime: Runtime = SINGLE_PROCESS,
+        checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
     ) -> None:
         """``feature_store``: a folder that keeps the frozen encoder's outputs on the
         dataset's frames for later runs (:func:`~cortexmt.policies.imitation.features.stored`);
-        ``runtime``: device, precision and this process's share of a data-parallel run."""
+        ``runtime``: device, precision and this process's share of a data-parallel run;
+        ``checkpoint_every``: steps between saves of the epoch under way (0: none)."""
+        if checkpoint_every < 0:
+            raise ValueError(f"checkpoint_every must be >= 0 steps, got {checkpoint_every}")
         self.config, self.data, self.workdir = config, data, workdir
+        self.checkpoint_every = checkpoint_every
+        self._resume_at: tuple[int, list[float]] | None = None  # (step, losses) of a cut epoch
         self.feature_store, self.runtime = feature_store, runtime
         runtime.check_global_batch(config.batch_size)
         workdir.mkdir(parents=True, exist_ok=True)
@@ -204,18 +222,68 @@ class AdaptersTrainer:
         save_optimiser(
             self.state_path(), self.optimizer, self.epoch, asdict(self.config), self.scaler
         )
+        self.partial_path().unlink(missing_ok=True)  # the epoch it held is this one
         return checkpoint
+
+    def partial_path(self) -> Path:
+        return self.workdir / PARTIAL_FILE
+
+    def _save_partial(self, step: int, losses: list[float]) -> None:
+        save_partial_epoch(
+            self.partial_path(),
+            PartialEpoch(
+                epoch=self.epoch,
+                step=step,
+                losses=losses,
+                config=asdict(self.config),
+                observation=asdict(self.data.observation),
+                policy=self.policy.trainable_state_dict(),
+                optimiser=optimiser_tensors(self.optimizer, self.scaler),
+            ),
+        )
+
+    def resume_partial_epoch(self) -> bool:
+        """Takes up the epoch under way where its last save left it (True), if the work
+        folder holds one of this run's current epoch; one left by an epoch that then
+        finished is ignored."""
+        if not self.partial_path().exists():
+            return False
+        partial = read_partial_epoch(self.partial_path())
+        if partial.epoch != self.epoch:
+            return False
+        changed = changed_fields(asdict(self.config), partial.config, asdict(AdaptersTrainConfig()))
+        if partial.observation != asdict(self.data.observation):
+            changed.append("observation scale")
+        if changed or partial.step >= self.steps_per_epoch:
+            what = ", ".join(changed) or f"steps per epoch than its {partial.step} taken"
+            raise TrainingError(
+                f"{self.partial_path()} holds an epoch of a run with other {what}; "
+                "use a new --workdir"
+            )
+        missing, unexpected = self.policy.load_state_dict(partial.policy, strict=False)
+        if unexpected or any(not key.startswith("encoder.") for key in missing):
+            raise TrainingError(
+                f"{self.partial_path()}: weights do not fit: {unexpected or missing}"
+            )
+        restore_optimiser(self.optimizer, *partial.optimiser, self.scaler)
+        self._resume_at = (partial.step, list(partial.losses))
+        return True
 
     def resume_or_start(self) -> bool:
         """Continues the work folder's run (True) or starts one, from ``init_from`` when
         given (False). A resumed run never rereads ``init_from``: its own epochs replaced it,
         and the file may be gone. Every rank must find the same run."""
         resumed = self.resume()
-        if not resumed and self.config.init_from:
+        cut_short = self.resume_partial_epoch()
+        if not resumed and not cut_short and self.config.init_from:
             self._start_from(Path(self.config.init_from))
+        step = self._resume_at[0] if self._resume_at else 0
         self.runtime.same_on_every_rank(
-            self.epoch, f"the epoch of the run in {self.workdir} (a folder every rank must see)"
+            (self.epoch, step),
+            f"the epoch and step of the run in {self.workdir} (a folder every rank must see)",
         )
+        if cut_short and self.runtime.is_main:
+            print(f"resuming epoch {self.epoch + 1} after step {step} from {self.partial_path()}")
         return resumed
 
     def resume(self) -> bool:
@@ -278,12 +346,15 @@ class AdaptersTrainer:
             for module in self.policy.modules():
                 if isinstance(module, torch.nn.modules.batchnorm._BatchNorm):
                     module.eval()
-        losses = []
+        first, losses = self._resume_at or (0, [])
+        self._resume_at = None
         steps = self.steps_per_epoch
         for step in tqdm(
-            range(steps),
+            range(first, steps),
             desc=f"epoch {self.epoch + 1}/{self.config.epochs}",
             unit="step",
+            initial=first,
+            total=steps,
             disable=not progress,
         ):
             generator = np.random.default_rng([self.config.seed, self.epoch, step])
@@ -294,6 +365,12 @@ class AdaptersTrainer:
             losses.append(
                 imitation_step(self.optimizer, predicted, self.data, index, batch, self.scaler)
             )
+            taken = step + 1
+            if self.checkpoint_every and taken % self.checkpoint_every == 0 and taken < steps:
+                # The global batch's losses: what a resumed epoch starts from on every rank.
+                losses = self.runtime.mean_over_ranks(losses)
+                if self.runtime.is_main:
+                    self._save_partial(taken, losses)
         self.step_losses = self.runtime.mean_over_ranks(losses)
         self.epoch += 1
         return float(np.mean(self.step_losses))
@@ -307,9 +384,12 @@ def train_adapters(
     encoder=None,
     feature_store: Path | None = None,
     runtime: Runtime = SINGLE_PROCESS,
+    checkpoint_every: int = DEFAULT_CHECKPOINT_EVERY,
 ) -> Path:
     """Trains (or resumes, or extends) the run in ``workdir``; returns ``best.safetensors``."""
-    trainer = AdaptersTrainer(config, data, workdir, encoder, feature_store, runtime)
+    trainer = AdaptersTrainer(
+        config, data, workdir, encoder, feature_store, runtime, checkpoint_every
+    )
     return run_epochs(trainer, _validate_if_due, progress)
 
 

@@ -2,10 +2,11 @@
 the harness, and choosing the epoch to ship.
 
 A work folder holds ``epochNNN.safetensors`` per epoch, the optimiser state
-(:data:`STATE_FILE`, safetensors, no pickle), ``log.csv`` (:data:`LOG_FIELDS`) and the
-validation results; :func:`select_best` copies the best validated epoch to
-``best.safetensors``. :func:`run_epochs` is the loop of such a run; under several processes
-rank 0 alone writes, logs and validates.
+(:data:`STATE_FILE`, safetensors, no pickle), the state of an epoch cut short
+(:data:`PARTIAL_FILE`, so that a long epoch loses at most a few minutes), ``log.csv``
+(:data:`LOG_FIELDS`) and the validation results; :func:`select_best` copies the best
+validated epoch to ``best.safetensors``. :func:`run_epochs` is the loop of such a run; under
+several processes rank 0 alone writes, logs and validates.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ from cortexmt.runfolder import CsvLog, peak_rss_gb, recorded_command
 
 #: The work folder's resume file (optimiser, epoch, configuration); its presence means a run.
 STATE_FILE = "state.safetensors"
+#: An epoch cut short (:class:`PartialEpoch`): written every ``checkpoint_every`` steps of
+#: an epoch and removed once the epoch's own checkpoint is written.
+PARTIAL_FILE = "partial.safetensors"
 LOG_FIELDS = ("epoch", "loss", "seconds", "peak_rss_gb", "val_tasks_avg")
 
 
@@ -46,27 +50,44 @@ def canonical(value) -> str:
     return json.dumps(value, sort_keys=True)
 
 
-def save_optimiser(
-    path: Path, optimiser: torch.optim.Optimizer, epoch: int, config: dict, scaler=None
-):
-    """The optimiser's state as safetensors (no pickle): one tensor per parameter and
-    statistic, the parameter groups, epoch and run configuration in the metadata, and a
-    float16 run's gradient ``scaler`` (its scale goes on where it was)."""
-    from safetensors.torch import save_file
-
+def optimiser_tensors(optimiser: torch.optim.Optimizer, scaler=None) -> tuple[dict, dict]:
+    """The optimiser's state as safetensors content (no pickle): one tensor per parameter and
+    statistic, the parameter groups in the metadata, and a float16 run's gradient ``scaler``
+    (its scale goes on where it was)."""
     state = optimiser.state_dict()
     tensors = {
         f"{name}.{index}": value.detach().clone().contiguous()
         for index, statistics in state["state"].items()
         for name, value in statistics.items()
     }
-    metadata = {
-        "param_groups": canonical(state["param_groups"]),
-        "epoch": str(epoch),
-        "config": canonical(config),
-    }
+    metadata = {"param_groups": canonical(state["param_groups"])}
     if scaler is not None:
         metadata["grad_scaler"] = canonical(scaler.state_dict())
+    return tensors, metadata
+
+
+def restore_optimiser(
+    optimiser: torch.optim.Optimizer, tensors: dict, metadata: dict, scaler=None
+) -> None:
+    """Puts :func:`optimiser_tensors`'s content back into ``optimiser`` (and ``scaler``)."""
+    if scaler is not None and "grad_scaler" in metadata:
+        scaler.load_state_dict(json.loads(metadata["grad_scaler"]))
+    statistics: dict[int, dict[str, torch.Tensor]] = {}
+    for key, value in tensors.items():
+        name, index = key.rsplit(".", 1)
+        statistics.setdefault(int(index), {})[name] = value
+    groups = json.loads(metadata["param_groups"])
+    optimiser.load_state_dict({"state": statistics, "param_groups": groups})
+
+
+def save_optimiser(
+    path: Path, optimiser: torch.optim.Optimizer, epoch: int, config: dict, scaler=None
+):
+    """The run's resume file: the optimiser's state, its epoch and run configuration."""
+    from safetensors.torch import save_file
+
+    tensors, metadata = optimiser_tensors(optimiser, scaler)
+    metadata |= {"epoch": str(epoch), "config": canonical(config)}
     write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata))
 
 
@@ -98,14 +119,58 @@ def load_optimiser(path: Path, optimiser: torch.optim.Optimizer, scaler=None) ->
     """Restores :func:`save_optimiser`'s state into ``optimiser`` (and ``scaler``)."""
     with _run_state(path) as handle:
         metadata = handle.metadata() or {}
-        groups = json.loads(metadata["param_groups"])
-        if scaler is not None and "grad_scaler" in metadata:
-            scaler.load_state_dict(json.loads(metadata["grad_scaler"]))
-        statistics: dict[int, dict[str, torch.Tensor]] = {}
+        tensors = {key: handle.get_tensor(key) for key in list(handle.keys())}
+    restore_optimiser(optimiser, tensors, metadata, scaler)
+
+
+@dataclasses.dataclass(frozen=True)
+class PartialEpoch:
+    """An epoch cut short: the steps it had taken and the state after them. Randomness of
+    step ``s`` of epoch ``k`` depends only on ``(seed, k, s)``, so an epoch resumed from here
+    ends where an uninterrupted one would."""
+
+    epoch: int  # the epochs finished before it (its index from 0)
+    step: int  # its steps taken
+    losses: list  # the loss of each of those steps
+    config: dict  # the run's training configuration
+    observation: dict  # the frames' scale
+    policy: dict  # the trained tensors (a checkpoint's, no frozen encoder)
+    optimiser: tuple  # (tensors, metadata) of :func:`optimiser_tensors`
+
+
+def save_partial_epoch(path: Path, partial: PartialEpoch) -> None:
+    from safetensors.torch import save_file
+
+    optimiser, metadata = partial.optimiser
+    tensors = {f"policy/{k}": v.detach().clone().contiguous() for k, v in partial.policy.items()}
+    tensors |= {f"optimiser/{k}": v for k, v in optimiser.items()}
+    metadata = metadata | {
+        "epoch": str(partial.epoch),
+        "step": str(partial.step),
+        "losses": json.dumps(partial.losses),
+        "config": canonical(partial.config),
+        "observation": canonical(partial.observation),
+    }
+    write_atomically(path, lambda tmp: save_file(tensors, tmp, metadata))
+
+
+def read_partial_epoch(path: Path) -> PartialEpoch:
+    """A :func:`save_partial_epoch` file; a damaged one is a :class:`TrainingError`."""
+    with _run_state(path) as handle:
+        metadata = dict(handle.metadata() or {})
+        parts: dict[str, dict] = {"policy": {}, "optimiser": {}}
         for key in list(handle.keys()):
-            name, index = key.rsplit(".", 1)
-            statistics.setdefault(int(index), {})[name] = handle.get_tensor(key)
-    optimiser.load_state_dict({"state": statistics, "param_groups": groups})
+            part, name = key.split("/", 1)
+            parts[part][name] = handle.get_tensor(key)
+        return PartialEpoch(
+            epoch=int(metadata.pop("epoch")),
+            step=int(metadata.pop("step")),
+            losses=json.loads(metadata.pop("losses")),
+            config=json.loads(metadata.pop("config")),
+            observation=json.loads(metadata.pop("observation")),
+            policy=parts["policy"],
+            optimiser=(parts["optimiser"], metadata),
+        )
 
 
 def check_resumed_amp(workdir: Path, metadata: dict, amp: str | None) -> None:

@@ -47,6 +47,13 @@ all_exist() {  # all_exist "PATH PATH ..." (- for none)
     for path in $(expand "$1"); do made "$path" || return 1; done
 }
 
+recorded() {  # recorded NAME: a training job's record (runs/table1/NAME/), written once it ended
+    # A finished run stays done when its weights went with a $CORTEXMT_HOME that did not
+    # survive: training it again would make other weights than those its record and the
+    # results of its test runs name. To train it again, move its record away (lost/).
+    made "$(dirname "$PLAN")/$1/checkpoints.sha256.json"
+}
+
 lock_held() {  # a lock whose process still runs
     local pid
     pid="$(cat "$LOCKS/$1/pid" 2>/dev/null)" || return 1
@@ -109,6 +116,7 @@ status() {
         # it marks) is shown running, not done.
         if lock_held "$name"; then echo "running  $name$(progress "$name")"
         elif all_exist "$creates"; then echo "done     $name"
+        elif recorded "$name"; then echo "done     $name (recorded; $creates is gone)"
         elif all_exist "$needs"; then echo "ready    $name$(journalled "$creates")"
         else echo "waiting  $name (needs $needs)"
         fi
@@ -119,7 +127,7 @@ next_job() {  # the first ready job this process could lock, as "name<TAB>create
     local name needs creates command
     while IFS=$'\t' read -r name needs creates command; do
         [[ "$name" == \#* ]] && continue
-        all_exist "$creates" && continue
+        { all_exist "$creates" || recorded "$name"; } && continue
         all_exist "$needs" || continue
         take_lock "$name" || continue
         printf '%s\t%s\t%s\n' "$name" "$creates" "$command"
