@@ -36,6 +36,7 @@ from cortexmt.policies.imitation.features import encode_frames_once, encode_pref
 from cortexmt.policies.imitation.objective import imitation_step
 from cortexmt.policies.imitation.policy_files import (
     load_policy,
+    load_trained_tensors,
     read_metadata,
     save_policy,
     trained_observation,
@@ -260,11 +261,7 @@ class AdaptersTrainer:
                 f"{self.partial_path()} holds an epoch of a run with other {what}; "
                 "use a new --workdir"
             )
-        missing, unexpected = self.policy.load_state_dict(partial.policy, strict=False)
-        if unexpected or any(not key.startswith("encoder.") for key in missing):
-            raise TrainingError(
-                f"{self.partial_path()}: weights do not fit: {unexpected or missing}"
-            )
+        load_trained_tensors(self.policy, partial.policy, self.partial_path())
         restore_optimiser(self.optimizer, *partial.optimiser, self.scaler)
         self._resume_at = (partial.step, list(partial.losses))
         return True

@@ -91,15 +91,21 @@ def load_policy(
             f"{path}: trained on encoder {reference}, but the encoder given is {encoder.reference}"
         )
     policy = model_class(config, encoder)
-    state = load_file(path)
-    missing, unexpected = policy.load_state_dict(state, strict=False)
+    load_trained_tensors(policy, load_file(path), path)
+    return policy.eval(), metadata
+
+
+def load_trained_tensors(policy, tensors: dict, source) -> None:
+    """Puts a checkpoint's tensors (every trained one; the frozen encoder is not among them)
+    into ``policy``; tensors that do not fit it are a :class:`CheckpointError` naming
+    ``source``."""
+    missing, unexpected = policy.load_state_dict(tensors, strict=False)
     missing = [k for k in missing if not k.startswith("encoder.")]
     if missing or unexpected:
         raise CheckpointError(
-            f"{path}: does not match its configuration (missing {missing[:3]}, "
+            f"{source}: does not match its configuration (missing {missing[:3]}, "
             f"unexpected {unexpected[:3]})"
         )
-    return policy.eval(), metadata
 
 
 def load_agent_checkpoint(checkpoint: str | None, default: Path, model_class: type):
