@@ -183,6 +183,11 @@ class TaskSpec:
     action_repeat: int = 1
     render: RenderSettings = field(default_factory=RenderSettings)
     extra_tags: frozenset[str] = frozenset()
+    #: Expert demonstrations per task in the benchmark's protocol: what ``cortexmt-collect``
+    #: records and training reads by default (known tasks), or what few-shot adaptation reads
+    #: by default (unseen tasks). CortexBench's imitation configurations, which the paper
+    #: trained on, use 100 for Adroit and DMC and 25 for MetaWorld.
+    demos: int = 25
 
     def __post_init__(self) -> None:
         if self.benchmark not in BENCHMARKS:
@@ -195,6 +200,8 @@ class TaskSpec:
             raise ValueError(f"proprio_dim must be in 0..{PROPRIO_SIZE}, got {self.proprio_dim}")
         if not self.name.startswith(f"{self.benchmark}-"):
             raise ValueError(f"task name must start with '{self.benchmark}-', got {self.name!r}")
+        if not _is_int(self.demos) or self.demos < 1:
+            raise ValueError(f"demos must be an int >= 1, got {self.demos!r}")
 
     @property
     def env_id(self) -> str:
@@ -292,6 +299,7 @@ for _task, _action_dim, _horizon, _min_steps in (("pen", 24, 100, 20), ("relocat
             camera=Camera(name="vil_camera"),
             metric=Metric("success_steps", min_success_steps=_min_steps),
             backend=_ADROIT,
+            demos=100,
         )
     )
 
@@ -315,6 +323,7 @@ for _domain, _task, _action_dim in (
             metric=Metric("scaled_return", return_divisor=10.0),
             backend=_DMC,
             action_repeat=2,
+            demos=100,
         )
     )
 
@@ -354,6 +363,8 @@ for _setting, _tasks in (
                 camera=METAWORLD_CAMERA,
                 metric=_METAWORLD_METRIC,
                 backend=_METAWORLD,
+                # known: CortexBench's 25; unseen: the paper's few-shot setting, 5 demos
+                demos=25 if _setting == "known" else 5,
             )
         )
 

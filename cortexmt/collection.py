@@ -304,6 +304,32 @@ def _record(task, seeds, observation, staging, workers, progress, make_expert) -
     bar.close()
 
 
+#: The make-time option of the env a dataset's spaces are (``recover_environment()``): one
+#: ``frame`` per step, as the dataset stores it, not the 3-frame stacks agents are scored on.
+MINARI_LAYOUT = {"pixel_layout": "frame"}
+
+
+def minari_description(spec: TaskSpec, observation: ObservationConfig) -> str:
+    """What ``minari show`` prints of a dataset: what its arrays are, how they relate to the
+    env agents are scored in, and where it comes from (it is on no Minari server)."""
+    from cortexmt.catalogue import FRAME_STACK
+
+    size = observation.image_size
+    options = " ".join(observation.command_line())
+    return (
+        f"Expert demonstrations of {spec.env_id}, generated, not downloaded: "
+        f"`cortexmt-collect --tasks {spec.name} {options}` rebuilds them bit for bit; no "
+        "Minari server holds them, so `minari download` cannot fetch them. Each step stores "
+        f"`frame` ({size}, {size}, 3) uint8 and `proprio` (30,) float32, exactly what "
+        "`recover_environment()` emits (pixel_layout='frame'); agents are scored in "
+        f"`gym.make('{spec.env_id}')`, whose `pixels` ({FRAME_STACK}, {size}, {size}, 3) at "
+        "step t are frames t-2, t-1, t, the first repeated at the start: "
+        "`cortexmt.datasets.stack_frames(frames)`. Infos: `success` and `is_success` (the "
+        "same flags; row 0 is the reset's). Its facts as JSON follow, and are structured in "
+        "`dataset.storage.metadata['cortexmt']`."
+    )
+
+
 def _write_minari(
     spec: TaskSpec,
     episodes: Sequence[dict],
@@ -315,12 +341,6 @@ def _write_minari(
     import minari
     from minari.data_collector import EpisodeBuffer
 
-    size = observation.image_size
-    frame_space = gym.spaces.Box(0, 255, (size, size, 3), np.uint8)
-    observation_space = gym.spaces.Dict(
-        {"frame": frame_space, "proprio": gym.spaces.Box(-np.inf, np.inf, (30,), np.float32)}
-    )
-    action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_SIZE,), np.float32)
     buffers = [
         EpisodeBuffer(
             id=i,
@@ -330,7 +350,8 @@ def _write_minari(
             rewards=list(e["rewards"]),
             terminations=[False] * (len(e["rewards"]) - 1) + [bool(e["terminated"])],
             truncations=[False] * (len(e["rewards"]) - 1) + [not bool(e["terminated"])],
-            infos={"success": e["success"]},
+            # `is_success` too: the key Gymnasium and SB3 users read (the env's info has both)
+            infos={"success": e["success"], "is_success": e["success"]},
         )
         for i, e in enumerate(episodes)
     ]
@@ -340,6 +361,9 @@ def _write_minari(
         "env_id": spec.env_id,
         "expert": "expert (privileged)",
         "seeds": [int(e["seed"]) for e in episodes],
+        # The first N of a dataset are its N-demo dataset; the protocol's N is the task's.
+        "demos": len(episodes),
+        "protocol_demos": spec.demos,
         "image_size": observation.image_size,
         "render_size": observation.render_size,
         "render": vars(spec.render),
@@ -356,7 +380,8 @@ def _write_minari(
     scratch = Path(tempfile.mkdtemp(prefix=".building-", dir=target.parent))
     try:
         with minari_datasets_path(scratch):
-            kwargs = {"task": spec.name, **dataclasses.asdict(observation)}
+            # The env that emits what the dataset stores: one frame per step (MINARI_LAYOUT).
+            kwargs = {"task": spec.name, **dataclasses.asdict(observation), **MINARI_LAYOUT}
             env_spec = dataclasses.replace(gym.spec(spec.env_id), kwargs=kwargs)
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message="`author_email` is set to None")
@@ -367,10 +392,12 @@ def _write_minari(
                     eval_env=env_spec,
                     author="CortexMT",
                     code_permalink=f"cortexmt@{commit}",
-                    observation_space=observation_space,
-                    action_space=action_space,
+                    # None: Minari takes the spaces of the env it makes from `env_spec`, so a
+                    # dataset's spaces are its recovered env's by construction.
+                    observation_space=None,
+                    action_space=None,
                     algorithm_name="CortexMT expert",
-                    description=description,
+                    description=f"{minari_description(spec, observation)}\n\n{description}",
                     data_format="hdf5",
                     jpeg_encoding=False,  # lossless: agents train on the frames they are scored on
                 )

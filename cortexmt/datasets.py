@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shlex
 from collections.abc import Iterable, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -25,7 +26,9 @@ from cortexmt.provenance import cortexmt_home
 #: Reset seeds of demonstrations start here; validation (400+i) and test (500+i) lie above.
 DEMO_FIRST_SEED = 0
 DEMO_SEED_LIMIT = 400
-DEFAULT_DEMOS = {"known": 25, "unknown": 5}
+#: Demonstrations per task of every dataset, and so of every training run, before the
+#: protocol's per-benchmark counts (``TaskSpec.demos``): what a run that records none read.
+LEGACY_DEMOS = 25
 
 
 class DatasetError(RuntimeError):
@@ -39,8 +42,9 @@ def dataset_id(task: str, observation: ObservationConfig = DEFAULT_OBSERVATION) 
 
 
 def datasets_root(home: Path | None = None) -> Path:
-    """Where the datasets live: ``$CORTEXMT_HOME/datasets`` (what ``MINARI_DATASETS_PATH``
-    must name for ``minari.load_dataset`` to find them)."""
+    """Where the datasets live: ``$CORTEXMT_HOME/datasets``, Minari's layout below it
+    (``cortexmt/<task>/expert-96px-v0``); :func:`minari_setup_line` says how
+    ``minari.load_dataset`` finds them."""
     return (home or cortexmt_home()) / "datasets"
 
 
@@ -80,6 +84,33 @@ def load_episodes(
         if len(episode["frames"]) != steps + 1 or len(episode["proprio"]) != steps + 1:
             raise DatasetError(f"dataset file {data_file}: an episode's arrays disagree in length")
     return episodes
+
+
+def first_demonstrations(
+    task: str,
+    count: int | None = None,
+    observation: ObservationConfig = DEFAULT_OBSERVATION,
+    home: Path | None = None,
+) -> list[dict[str, np.ndarray]]:
+    """The first ``count`` episodes of a task's dataset (default: the protocol's count,
+    :attr:`~cortexmt.catalogue.TaskSpec.demos`).
+
+    A dataset holds the demonstrations of seeds in order, so its first N are the N-demo
+    dataset whatever it grew to; a dataset with fewer than ``count`` is refused, never read
+    as if it were the protocol's."""
+    spec = get_task(task)
+    count = spec.demos if count is None else count
+    check_demo_count(count)
+    episodes = load_episodes(spec.name, observation, home)
+    if len(episodes) < count:
+        options = " ".join(observation.command_line())
+        protocol = " (the protocol's count)" if count == spec.demos else ""
+        raise DatasetError(
+            f"{spec.name}: the dataset holds {len(episodes)} demonstrations, {count} are "
+            f"asked for{protocol}; grow it with `cortexmt-collect --tasks {spec.name} "
+            f"--demos {count} {options}`, or ask for {len(episodes)} (--demos), another protocol"
+        )
+    return episodes[:count]
 
 
 def _existing_data_file(task: str, observation: ObservationConfig, home: Path | None) -> Path:
@@ -161,10 +192,16 @@ def stack_frames(frames: np.ndarray) -> np.ndarray:
 def minari_dataset(
     task: str, observation: ObservationConfig = DEFAULT_OBSERVATION, home: Path | None = None
 ):
-    """The task's dataset as a ``minari.MinariDataset``, found where CortexMT keeps it
-    (Minari itself looks in ``$MINARI_DATASETS_PATH``, default ``~/.minari/datasets``: set it
-    to ``$CORTEXMT_HOME/datasets`` to use ``minari.load_dataset`` directly). Its episodes are
-    read lazily; a damaged one raises :class:`DatasetError` when it is read."""
+    """The task's dataset as a ``minari.MinariDataset``, found where CortexMT keeps it with
+    nothing set (``minari.load_dataset`` itself looks in :func:`minari_root`; see
+    :func:`minari_setup_line`). Its episodes are read lazily; a damaged one raises
+    :class:`DatasetError` when it is read.
+
+    Its spaces are those of ``dataset.recover_environment()``, the task's env made with
+    ``pixel_layout="frame"``: ``frame (H, W, 3)`` and ``proprio (30,)`` per step, what the
+    dataset stores. Agents are scored on 3-frame stacks, ``pixels (3, H, W, 3)``, which
+    :func:`stack_frames` rebuilds from an episode's frames. Episode infos carry ``success``
+    and ``is_success`` (the same flags)."""
     import minari
 
     data_file = _existing_data_file(task, observation, home)
@@ -188,6 +225,38 @@ def _name_damaged_episodes(storage, data_file: Path) -> None:
                 raise _damaged(data_file, f"episode_{index}", "an array", error) from None
 
     storage.get_episodes = get_episodes
+
+
+def minari_root() -> Path:
+    """The folder ``minari.load_dataset`` reads now: ``$MINARI_DATASETS_PATH``, else
+    Minari's default, ``~/.minari/datasets``."""
+    folder = os.environ.get("MINARI_DATASETS_PATH")
+    return Path(folder) if folder is not None else Path.home() / ".minari" / "datasets"
+
+
+def minari_setup_line(home: Path | None = None) -> str:
+    """One line on how ``minari.load_dataset(id)`` finds the datasets of ``home``, which
+    ``cortexmt-collect`` prints: they do, or the command that makes them found.
+
+    The command links CortexMT's namespace folder into Minari's (``ln -s``): Minari then
+    finds them with no variable set (``minari list local`` and ``minari show`` too), the
+    user's other Minari datasets stay visible (pointing ``MINARI_DATASETS_PATH`` at
+    CortexMT's folder would hide them), and the data stay under ``$CORTEXMT_HOME``.
+    Nothing is linked unasked: it is a folder of the user's that Minari owns."""
+    namespace = datasets_root(home) / "cortexmt"
+    link = minari_root() / "cortexmt"
+    if link.exists() and link.resolve() == namespace.resolve():
+        return f"minari.load_dataset(ID) reads them ({link} is {namespace})"
+    if link.exists() or link.is_symlink():
+        return (
+            f"{link} is another folder, so Minari reads those: run with "
+            f"MINARI_DATASETS_PATH={shlex.quote(str(datasets_root(home)))} for minari.load_dataset(ID)"
+        )
+    return (
+        "for minari.load_dataset(ID) with no variable set, once: "
+        f"mkdir -p {shlex.quote(str(link.parent))} && "
+        f"ln -s {shlex.quote(str(namespace))} {shlex.quote(str(link))}"
+    )
 
 
 @contextmanager
@@ -221,7 +290,9 @@ class DemoWindows:
 
     Frames are held once, in one array; a sample is a triple of indices into it, so no
     frame is copied three times. :attr:`observation` is the scale of the datasets read, which
-    training records in its checkpoints and validates at.
+    training records in its checkpoints and validates at; :attr:`demo_counts` the
+    demonstrations read per task (``demos``: the first N of each dataset, default each task's
+    protocol count), which training records too.
     """
 
     def __init__(
@@ -229,8 +300,12 @@ class DemoWindows:
         tasks: Sequence[str],
         observation: ObservationConfig = DEFAULT_OBSERVATION,
         home: Path | None = None,
+        demos: int | None = None,
     ) -> None:
-        loaded = {task: load_episodes(get_task(task).name, observation, home) for task in tasks}
+        loaded = {
+            get_task(task).name: first_demonstrations(task, demos, observation, home)
+            for task in tasks
+        }
         self.observation = observation
         self._build(loaded, release_frames=True)
 
@@ -264,6 +339,7 @@ class DemoWindows:
                 offset += len(episode["frames"])
         if not windows:
             raise DatasetError(f"no episodes for {list(episodes)}")
+        self.demo_counts = {get_task(task).name: len(e) for task, e in episodes.items()}
         self.frames = self._gather_frames(episodes, offset, release_frames)
         self.windows = np.concatenate(windows)
         self.proprio = np.concatenate(proprio)

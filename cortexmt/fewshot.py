@@ -45,16 +45,9 @@ def adaptation_dir(out: Path) -> Path:
 def demonstrations(task: str, count: int, observation: ObservationConfig = DEFAULT_OBSERVATION):
     """The first ``count`` demos of ``task`` at the ``observation`` scale (the one its
     episodes are played at) as training windows."""
-    from cortexmt.datasets import DatasetError, DemoWindows, load_episodes
+    from cortexmt.datasets import DemoWindows, first_demonstrations
 
-    episodes = load_episodes(task, observation)
-    if len(episodes) < count:
-        options = " ".join(observation.command_line())
-        raise DatasetError(
-            f"{task}: {len(episodes)} demonstrations, {count} asked for; build more with "
-            f"`cortexmt-collect --tasks {task} --demos {count} {options}`"
-        )
-    chosen = episodes[:count]
+    chosen = first_demonstrations(task, count, observation)
     windows = DemoWindows.from_episodes({task: chosen}, observation)
     return windows, [int(e["seed"]) for e in chosen]
 

@@ -69,4 +69,4 @@ def data(monkeypatch):
     monkeypatch.setattr(
         datasets, "load_episodes", lambda task, size=96, home=None: episodes[encoders_task(task)]
     )
-    return datasets.DemoWindows(TASKS)
+    return datasets.DemoWindows(TASKS, demos=2)

@@ -92,7 +92,7 @@ def test_a_run_can_start_from_another_runs_checkpoint(
     from cortexmt.cli.train import main
     from cortexmt.policies.imitation.training import STATE_FILE
 
-    def no_datasets(tasks, observation):
+    def no_datasets(tasks, observation, demos=None):
         raise datasets.DatasetError("datasets reached")
 
     monkeypatch.setattr(datasets, "DemoWindows", no_datasets)

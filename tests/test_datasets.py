@@ -9,6 +9,7 @@ from cortexmt.datasets import (
     check_demo_count,
     content_digest,
     dataset_dir,
+    first_demonstrations,
     load_episodes,
 )
 from cortexmt.envs.experts import make_expert
@@ -95,7 +96,7 @@ def test_minari_users_find_the_datasets_and_rebuild_the_stacks(fake_dataset, mon
 
 def test_windows_repeat_the_first_frame_and_share_storage(fake_dataset):
     home, _ = fake_dataset
-    windows = DemoWindows([TASK], SMALL, home)
+    windows = DemoWindows([TASK], SMALL, home, demos=2)
     assert len(windows) == 5 + 3
     assert len(windows.frames) == 6 + 4  # each frame stored once
     # frames are filled with their step index, so a window shows which steps it holds
@@ -105,6 +106,39 @@ def test_windows_repeat_the_first_frame_and_share_storage(fake_dataset):
     sample = windows[4]
     assert sample["action_mask"].sum() == 4 and sample["task_position"] == 0
     assert windows[np.array([0, 1])]["pixels"].shape == (2, 3, 8, 8, 3)
+
+
+def test_training_reads_the_protocol_count_and_refuses_a_smaller_dataset(fake_dataset):
+    home, _ = fake_dataset
+    assert get_task(TASK).demos == 25  # MetaWorld's protocol (CortexBench's configurations)
+    with pytest.raises(DatasetError, match=r"holds 2 demonstrations, 25 are asked for \(the prot"):
+        DemoWindows([TASK], SMALL, home)  # the default: the task's protocol count
+    with pytest.raises(DatasetError, match="3 are asked for; grow it with `cortexmt-collect"):
+        first_demonstrations(TASK, 3, SMALL, home)
+
+
+def test_the_first_n_demos_are_the_n_demo_dataset(fake_dataset):
+    home, written = fake_dataset
+    windows = DemoWindows([TASK], SMALL, home, demos=1)
+    assert windows.demo_counts == {TASK: 1} and len(windows) == 5  # episode 0's 5 steps
+    (first,) = first_demonstrations(TASK, 1, SMALL, home)
+    assert int(first["seed"]) == int(written[0]["seed"])
+
+
+def test_the_dataset_records_its_count_and_the_protocols(fake_dataset):
+    import json
+
+    home, _ = fake_dataset
+    metadata = json.loads((dataset_dir(TASK, SMALL, home) / "data" / "metadata.json").read_text())
+    assert metadata["cortexmt"]["demos"] == 2 and metadata["cortexmt"]["protocol_demos"] == 25
+
+
+@pytest.mark.parametrize("benchmark, demos", [("adroit", 100), ("dmc", 100), ("metaworld", 25)])
+def test_protocol_demo_counts_by_benchmark(benchmark, demos):
+    from cortexmt.catalogue import select_tasks
+
+    assert {spec.demos for spec in select_tasks("known", benchmark)} == {demos}
+    assert {spec.demos for spec in select_tasks("unknown")} == {5}
 
 
 def test_truncated_file_gives_a_clear_error(fake_dataset):
@@ -203,6 +237,7 @@ ARRAYS = [
     "rewards",
     "observations/frame",
     "infos/success",
+    "infos/is_success",
     "terminations",
     "truncations",
 ]
@@ -289,7 +324,7 @@ def test_a_damaged_array_is_refused_by_demo_windows(fake_dataset, array):
     home, _ = fake_dataset
     flip_bytes(data_file_of(home), array)
     with pytest.raises(DatasetError, match=rf"main_data\.hdf5.*episode_1.*{array}"):
-        DemoWindows([TASK], SMALL, home)
+        DemoWindows([TASK], SMALL, home, demos=2)
 
 
 @pytest.mark.parametrize("array", ARRAYS)
@@ -368,3 +403,21 @@ def test_the_collect_command_says_it_recorded_a_damaged_dataset_again(
     out, err = capsys.readouterr()
     assert f"| {TASK} | cortexmt/{TASK}/expert-8px-v0 | 2 | 2 |" in out  # 2 recorded again
     assert "recorded again" in err and "episode_0: array observations/proprio" in err
+
+
+def test_collect_refuses_zero_demos_and_defaults_to_the_protocol(tmp_path, monkeypatch, capsys):
+    from cortexmt.cli.collect import main
+
+    monkeypatch.setenv("CORTEXMT_HOME", str(tmp_path))
+    asked = []
+
+    def fake_collect(task, demos, *args, **kwargs):
+        asked.append((task, demos))
+        raise DatasetError("stop here")
+
+    monkeypatch.setattr("cortexmt.cli.collect.collect", fake_collect)
+    with pytest.raises(SystemExit):  # before: 0 meant the default 25 and grew a dataset
+        main(["--tasks", TASK, "--demos", "0"])
+    assert "--demos: demo count must be in 1..400" in capsys.readouterr().err and not asked
+    assert main(["--tasks", "dmc-reacher-easy", TASK]) == 1
+    assert asked == [("dmc-reacher-easy", 100)]  # the protocol's count, stopped at its error

@@ -112,7 +112,7 @@ def test_training_cli_refuses_bad_numbers_and_task_names_before_reading_data(
     import cortexmt.datasets as datasets
     from cortexmt.cli.train import main
 
-    def no_datasets(tasks, observation):
+    def no_datasets(tasks, observation, demos=None):
         raise AssertionError("datasets reached")
 
     monkeypatch.setattr(datasets, "DemoWindows", no_datasets)
@@ -185,7 +185,7 @@ def test_an_exported_card_says_how_its_agents_run_kept_the_weights(agent, tmp_pa
     from cortexmt.policies import train_config_class
 
     exported = {}
-    monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks, observation: "data")
+    monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks, observation, demos: "data")
     monkeypatch.setattr(
         train_cli, "_train", lambda agent, cfg, data, wd, runtime, every: wd / "best"
     )

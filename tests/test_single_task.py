@@ -50,7 +50,7 @@ def test_training_cli_refuses_adapters_options_for_row_a(option, capsys, monkeyp
     import cortexmt.datasets as datasets
     from cortexmt.cli.train import main
 
-    def no_datasets(tasks, observation):
+    def no_datasets(tasks, observation, demos=None):
         raise AssertionError("refused options must stop the run before any dataset is read")
 
     monkeypatch.setattr(datasets, "DemoWindows", no_datasets)
@@ -66,7 +66,7 @@ def test_training_cli_gives_row_a_its_own_defaults(tmp_path, monkeypatch):
     from cortexmt.policies.single_task.configuration_single_task import SingleTaskTrainConfig
 
     seen = {}
-    monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks, observation: "data")
+    monkeypatch.setattr("cortexmt.datasets.DemoWindows", lambda tasks, observation, demos: "data")
     monkeypatch.setattr(
         train_cli, "_train", lambda agent, cfg, data, wd, runtime, every: seen.update(cfg=cfg)
     )
@@ -75,6 +75,24 @@ def test_training_cli_gives_row_a_its_own_defaults(tmp_path, monkeypatch):
     assert seen["cfg"] == SingleTaskTrainConfig(tasks=("adroit-pen",), lr=0.01)
     assert seen["cfg"].epochs == 20  # the shipped row (a)'s recipe, not the adapters' default
     assert (tmp_path / "command.txt").read_text().startswith("cortexmt-train --agent single")
+
+
+def test_training_cli_passes_the_demo_count_to_the_datasets(tmp_path, monkeypatch):
+    import cortexmt.cli.train as train_cli
+
+    read = {}
+    monkeypatch.setattr(
+        "cortexmt.datasets.DemoWindows",
+        lambda tasks, observation, demos: read.update(tasks=tasks, demos=demos),
+    )
+    monkeypatch.setattr(train_cli, "_train", lambda agent, cfg, data, wd, runtime, every: None)
+    argv = ["--agent", "single-task-cls", "--tasks", "dmc", "--workdir", str(tmp_path)]
+    assert train_cli.main(argv) == 0
+    assert read["demos"] is None  # each task's protocol count (TaskSpec.demos)
+    assert train_cli.main([*argv, "--demos", "25"]) == 0
+    assert read["demos"] == 25 and len(read["tasks"]) == 5
+    with pytest.raises(SystemExit):
+        train_cli.main([*argv, "--demos", "0"])
 
 
 def test_each_training_seed_starts_the_heads_from_its_own_weights(

@@ -14,7 +14,7 @@ from cortexmt.cli import (
     resolve_tasks,
 )
 from cortexmt.collection import CollectionReport, collect
-from cortexmt.datasets import DEFAULT_DEMOS, DatasetError, dataset_id, datasets_root
+from cortexmt.datasets import DatasetError, check_demo_count, dataset_id, datasets_root
 from cortexmt.envs.experts import make_expert
 from cortexmt.runfolder import recorded_command
 
@@ -25,7 +25,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument(
         "--demos",
         type=int,
-        help="episodes per task (default: 25 per known task, 5 per unseen task)",
+        help="demonstrations per task (default: the protocol's, `cortexmt-tasks` column "
+        "demos: 100 per Adroit and DMC task, 25 per known MetaWorld task, 5 per unseen task)",
     )
     add_observation_arguments(parser)
     parser.add_argument("--workers", type=int, default=1, help="parallel rollout processes")
@@ -34,11 +35,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     observation = observation_from(parser, args)
     if args.workers < 1:
         parser.error(f"--workers must be >= 1, got {args.workers}")
+    if args.demos is not None:
+        try:
+            check_demo_count(args.demos)
+        except ValueError as error:
+            parser.error(f"--demos: {error}")
     command = recorded_command("cortexmt-collect", argv)
     print("| task | dataset id | episodes | new | mean score | collection s | size MiB |")
     print("|---|---|---|---|---|---|---|")
     for spec in specs:
-        demos = args.demos or DEFAULT_DEMOS[spec.setting]
+        demos = spec.demos if args.demos is None else args.demos
         start = time.perf_counter()
         try:
             report = collect(

@@ -12,7 +12,7 @@ import numpy as np
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import BENCHMARKS, CATALOGUE, SETTINGS, TaskSpec
 
-_COLUMNS = ("id", "benchmark", "setting", "action dim", "horizon", "camera", "metric")
+_COLUMNS = ("id", "benchmark", "setting", "action dim", "horizon", "demos", "camera", "metric")
 
 
 def task_rows(specs: Sequence[TaskSpec]) -> list[tuple[str, ...]]:
@@ -23,6 +23,7 @@ def task_rows(specs: Sequence[TaskSpec]) -> list[tuple[str, ...]]:
             spec.setting,
             str(spec.action_dim),
             str(spec.horizon),
+            str(spec.demos),
             spec.camera.describe(),
             spec.metric.describe(),
         )

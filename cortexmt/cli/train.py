@@ -60,6 +60,14 @@ SHARED = {
     "--seed": "seed",
     "--val-episodes": "val_episodes",
     "--encoder": "encoder",
+    "--demos": "demos",
+}
+
+
+NUMBER_HELP = {
+    "--demos": "demonstrations per task, the first N of each dataset (default: each task's "
+    "protocol count, `cortexmt-tasks` column demos: 100 for Adroit and DMC, 25 for MetaWorld); "
+    "a dataset with fewer is refused",
 }
 
 
@@ -78,10 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_observation_arguments(parser)  # the datasets read, and the validation's scale
     # No defaults here: an unset option takes the agent's configuration default, and a set
     # one that the agent does not have is refused.
-    numbers = {"--epochs", "--batch-size", "--seed", "--val-episodes", "--chunk"}
+    numbers = {"--epochs", "--batch-size", "--seed", "--val-episodes", "--chunk", "--demos"}
     numbers |= {"--val-every", "--warmup-epochs", "--steps-per-epoch"}
     for flag in numbers:
-        parser.add_argument(flag, type=int, default=None)
+        parser.add_argument(flag, type=int, default=None, help=NUMBER_HELP.get(flag))
     parser.add_argument("--lr", type=float, default=None)
     parser.add_argument(
         "--middle-lr", type=float, default=None, help="the middle adapters' rate (default --lr)"
@@ -220,7 +228,7 @@ def _run(args, argv, config, observation, workdir: Path, runtime) -> int:
     from cortexmt.policies.imitation.training import TrainingError
 
     try:
-        data = DemoWindows(config.tasks, observation)
+        data = DemoWindows(config.tasks, observation, demos=config.demos)
         workdir.mkdir(parents=True, exist_ok=True)
         if runtime.is_main:
             command = recorded_command("cortexmt-train", argv)

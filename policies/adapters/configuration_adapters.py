@@ -166,6 +166,11 @@ class AdaptersTrainConfig:
     #: instead of normalising over the batch: such batches are runs of ``chunk`` consecutive
     #: samples, whose statistics are not those the policy meets at evaluation.
     freeze_norm: bool = False
+    #: Demonstrations per task read (the first N of each dataset); ``None``: each task's
+    #: protocol count (``TaskSpec.demos``: 100 for Adroit and DMC, 25 for MetaWorld). Runs
+    #: recorded before this field read 25 of every task
+    #: (:data:`cortexmt.datasets.LEGACY_DEMOS`).
+    demos: int | None = None
     #: Validation chooses the epoch kept: ``best.safetensors`` is written once it has scored.
     keeps_last_epoch: ClassVar[bool] = False
     #: How a run's kept weights (``best.safetensors``) were chosen, in the model card's words.
@@ -184,7 +189,16 @@ class AdaptersTrainConfig:
                 f"task_weighting must be one of {TASK_WEIGHTINGS}, got {self.task_weighting!r}"
             )
         check_counts(
-            self, ("epochs", "batch_size", "val_every", "val_episodes", "chunk", "steps_per_epoch")
+            self,
+            (
+                "epochs",
+                "batch_size",
+                "val_every",
+                "val_episodes",
+                "chunk",
+                "steps_per_epoch",
+                "demos",
+            ),
         )
         if self.batch_size % self.encoded_chunk():
             raise ValueError(

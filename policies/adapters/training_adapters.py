@@ -214,6 +214,7 @@ class AdaptersTrainer:
             self.policy,
             {
                 "epoch": self.epoch,
+                "demos": self.data.demo_counts,
                 "train": asdict(self.config),
                 "commit": git_commit(),
                 "runtime": self.runtime.record(),

@@ -129,4 +129,7 @@ def training_record(metadata: dict[str, Any]) -> dict[str, Any] | None:
     extra = metadata.get("extra") or {}
     if "train" not in extra:
         return None
-    return {"train": extra["train"], "epoch": extra.get("epoch"), "commit": extra.get("commit")}
+    record = {"train": extra["train"], "epoch": extra.get("epoch"), "commit": extra.get("commit")}
+    if "demos" in extra:  # demonstrations read per task; absent: LEGACY_DEMOS of each
+        record["demos"] = extra["demos"]
+    return record

@@ -38,6 +38,9 @@ class SingleTaskTrainConfig:
     lr: float = 1e-3
     seed: int = 0
     val_episodes: int = 5
+    #: Demonstrations per task read (the first N of each dataset); ``None``: each task's
+    #: protocol count (``TaskSpec.demos``).
+    demos: int | None = None
     #: Nothing is selected: the heads kept are those after ``epochs`` (so a run whose record
     #: predates the kept epoch's field kept that one).
     keeps_last_epoch: ClassVar[bool] = True
@@ -47,5 +50,5 @@ class SingleTaskTrainConfig:
     )
 
     def __post_init__(self) -> None:
-        check_counts(self, ("epochs", "batch_size", "val_episodes"))
+        check_counts(self, ("epochs", "batch_size", "val_episodes", "demos"))
         check_rates(self, ("lr",))

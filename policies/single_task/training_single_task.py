@@ -100,6 +100,7 @@ def run_single_task(
         policies.eval(),
         {
             "epoch": config.epochs,
+            "demos": data.demo_counts,
             "train": asdict(config),
             "commit": git_commit(),
             "final_losses": losses,
