@@ -30,13 +30,14 @@ venv: system-deps $(BIN)/.installed
 # validation seeds, with progress and the results table, and the contact sheet of all 27 tasks.
 demo: venv
 	$(BIN)/cortexmt-eval --agent adapters --tasks known --split val --episodes 2 \
-		--workers 2 --out build/demo-adapters.json
+		--workers 2 --out build/demo-adapters.json --overwrite
 	$(BIN)/cortexmt-tasks --render build/tasks.png
 
 test: venv
 	$(BIN)/ruff check cortexmt envs policies tests benchmarks examples
 	$(BIN)/cortexmt-leaderboard validate
 	$(BIN)/cortexmt-leaderboard render --check
+	$(BIN)/python -m cortexmt.policies.paper --check
 	$(BIN)/pytest -q
 
 # While working: everything but the end-to-end checks marked slow (CI runs `make test`).

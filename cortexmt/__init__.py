@@ -4,7 +4,9 @@
 simulator is imported until a task is made.
 
 Rendering is headless: unless ``MUJOCO_GL`` is already set, it is set to ``osmesa``
-here, before any simulator imports MuJoCo (set ``MUJOCO_GL=egl`` on a GPU machine).
+here (set ``MUJOCO_GL=egl`` on a GPU machine). Simulators may be imported before or after
+``cortexmt``: if MuJoCo was imported first, and so loaded another GL backend, the renderer
+loads the one named here when it is first made (see :mod:`cortexmt.rendering`).
 With osmesa, ``LP_NUM_THREADS`` defaults to 0 so that forked workers (async vector envs)
 can render; see :mod:`cortexmt.rendering`.
 
@@ -21,7 +23,6 @@ prints.
 
 import os
 import sys
-import warnings
 
 #: The notice gymnasium-robotics would print, moved to logging (see the module docstring).
 _ADROIT_REWARD_NOTICE = "reward functions were updated in v1.2.1"
@@ -48,16 +49,7 @@ def _hold_adroit_reward_notice() -> None:
 
 _hold_adroit_reward_notice()
 
-if "MUJOCO_GL" not in os.environ:
-    os.environ["MUJOCO_GL"] = "osmesa"
-    if "mujoco" in sys.modules:
-        warnings.warn(
-            "mujoco was imported before cortexmt with MUJOCO_GL unset, so it chose its windowed "
-            "GL backend; for headless rendering set MUJOCO_GL=osmesa (or egl) before importing "
-            "mujoco, or import cortexmt first",
-            RuntimeWarning,
-            stacklevel=2,
-        )
+os.environ.setdefault("MUJOCO_GL", "osmesa")
 if os.environ["MUJOCO_GL"] == "osmesa":
     os.environ.setdefault("PYOPENGL_PLATFORM", "osmesa")
     # llvmpipe's rasteriser threads do not survive a fork, so a forked child that renders
@@ -72,7 +64,8 @@ if os.environ["MUJOCO_GL"] == "osmesa":
     if "triton" not in sys.modules:
         sys.modules["triton"] = None
 
-# The GL backend must be chosen before MuJoCo is imported, hence the late imports.
+# The GL settings above are read by MuJoCo's import (and Mesa's first context), so they come
+# before any import that may bring MuJoCo in, hence the late imports.
 # ruff: noqa: E402
 
 from cortexmt.catalogue import (
@@ -105,10 +98,15 @@ __all__ = [
 __version__ = "0.1.0"
 
 
-def evaluate(agent, tasks="known", split="test", episodes=10, out=None, **options):
+def evaluate(agent, tasks="known", split="test", episodes=100, out=None, **options):
     """Scores an :class:`~cortexmt.agents.Agent` object or a registered agent's name on the
     fixed episodes of ``split``; returns the results (``cortexmt-eval``'s schema) and writes
-    them to ``out`` only if given. See :func:`cortexmt.evaluation.evaluate_agent`."""
+    them to ``out`` only if given. See :func:`cortexmt.evaluation.evaluate_agent`.
+
+    The defaults are ``cortexmt-eval``'s (``EvalConfig``'s: test split, 100 episodes per
+    task); written out here so that ``import cortexmt`` stays light, and held equal to
+    those by a test. On a subset of an aggregate's tasks, ``results["aggregates"]`` holds
+    the mean over the tasks run as ``<key>_subset`` (``tasks_avg_subset``)."""
     from cortexmt.evaluation import evaluate_agent
 
     return evaluate_agent(agent, tasks, split, episodes, out, **options)

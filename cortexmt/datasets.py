@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import shlex
 from collections.abc import Iterable, Mapping, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -243,19 +242,21 @@ def minari_setup_line(home: Path | None = None) -> str:
     user's other Minari datasets stay visible (pointing ``MINARI_DATASETS_PATH`` at
     CortexMT's folder would hide them), and the data stay under ``$CORTEXMT_HOME``.
     Nothing is linked unasked: it is a folder of the user's that Minari owns."""
+    from shlex import quote
+
     namespace = datasets_root(home) / "cortexmt"
     link = minari_root() / "cortexmt"
     if link.exists() and link.resolve() == namespace.resolve():
         return f"minari.load_dataset(ID) reads them ({link} is {namespace})"
     if link.exists() or link.is_symlink():
+        folder = quote(str(datasets_root(home)))
         return (
             f"{link} is another folder, so Minari reads those: run with "
-            f"MINARI_DATASETS_PATH={shlex.quote(str(datasets_root(home)))} for minari.load_dataset(ID)"
+            f"MINARI_DATASETS_PATH={folder} for minari.load_dataset(ID)"
         )
     return (
         "for minari.load_dataset(ID) with no variable set, once: "
-        f"mkdir -p {shlex.quote(str(link.parent))} && "
-        f"ln -s {shlex.quote(str(namespace))} {shlex.quote(str(link))}"
+        f"mkdir -p {quote(str(link.parent))} && ln -s {quote(str(namespace))} {quote(str(link))}"
     )
 
 

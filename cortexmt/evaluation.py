@@ -24,6 +24,7 @@ import sys
 import tempfile
 import threading
 import time
+import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import ExitStack, closing, contextmanager, nullcontext
 from dataclasses import asdict, dataclass, replace
@@ -37,6 +38,8 @@ from cortexmt import devices, fewshot
 from cortexmt.agents import (
     Agent,
     check_device,
+    import_path_of,
+    path_safe_name,
 )
 from cortexmt.atomic import write_atomically
 from cortexmt.catalogue import CATALOGUE, DEFAULT_OBSERVATION, ObservationConfig
@@ -343,37 +346,52 @@ def replay_batches(
 
 
 def evaluate(
-    config: EvalConfig, out: str | Path | None, progress: bool = True, agent: Agent | None = None
+    config: EvalConfig,
+    out: str | Path | None,
+    progress: bool = True,
+    agent: Agent | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Runs (or resumes) an evaluation and writes its results file; returns the results.
 
     ``out=None``: nothing is kept (journal and adaptations live in a temporary folder for the
-    run). ``agent``: an instance to score instead of loading ``config.agent`` by name; it
-    lives in this process, so ``config.workers`` must be 1 (local backend).
+    run). An ``out`` that already holds a file is refused unless ``overwrite`` (a run whose
+    results file is not written yet resumes from its journal). ``agent``: an instance to
+    score instead of loading ``config.agent`` by name; it lives in this process, so
+    ``config.workers`` must be 1 (local backend).
     """
     if out is None:
         with tempfile.TemporaryDirectory(prefix="cortexmt-eval-") as scratch:
             outs = [Path(scratch) / "results.json"]
             return _evaluate([config], outs, progress, agent, keep=False)[0]
-    return _evaluate([config], [Path(out)], progress, agent, keep=True)[0]
+    return _evaluate([config], [Path(out)], progress, agent, keep=True, overwrite=overwrite)[0]
 
 
 def evaluate_many(
-    configs: Sequence[EvalConfig], outs: Sequence[str | Path], progress: bool = True
+    configs: Sequence[EvalConfig],
+    outs: Sequence[str | Path],
+    progress: bool = True,
+    overwrite: bool = False,
 ) -> list[dict[str, Any]]:
     """Runs (or resumes) several evaluations in one call, their batches fanned out together
     over one backend (``cortexmt-eval --sweep``); each run's results file, journal and
     resume are exactly :func:`evaluate`'s. Returns their results, in order. The runs share
     how they are played (backend, address, workers, threads, device)."""
-    return _evaluate(list(configs), [Path(out) for out in outs], progress, None, keep=True)
+    paths = [Path(out) for out in outs]
+    return _evaluate(list(configs), paths, progress, None, keep=True, overwrite=overwrite)
 
 
 def _evaluate(
-    configs: list[EvalConfig], outs: list[Path], progress: bool, agent: Agent | None, keep: bool
+    configs: list[EvalConfig],
+    outs: list[Path],
+    progress: bool,
+    agent: Agent | None,
+    keep: bool,
+    overwrite: bool = False,
 ) -> list[dict[str, Any]]:
     _check_runs(configs, outs, agent)
     for config, out in zip(configs, outs, strict=True):
-        _check_before_playing(config, out, by_name=agent is None)
+        _check_before_playing(config, out, by_name=agent is None, overwrite=overwrite)
     with ExitStack() as stack:
         # Taken first, so that a second process on an --out is refused before loading anything.
         journals = [
@@ -408,18 +426,26 @@ def _check_runs(configs: list[EvalConfig], outs: list[Path], agent: Agent | None
         raise ValueError("two runs write the same results file")
 
 
-def _check_before_playing(config: EvalConfig, out: Path, by_name: bool) -> None:
+def _check_before_playing(
+    config: EvalConfig, out: Path, by_name: bool, overwrite: bool = False
+) -> None:
     """Refuses at once what would otherwise fail later: a checkpoint that is not there
     (found when hashed, after loading) and an ``out`` that is a folder (found when the
-    results are written, after the whole run); a step timeout where no timer can run; a
-    device the agent does not take or this machine lacks (a Ray cluster's GPUs are counted
-    once it is reached); a Ray address nothing answers at."""
+    results are written, after the whole run); an ``out`` that holds results already
+    (another run's, lost when this one is written) unless ``overwrite``; a step timeout
+    where no timer can run; a device the agent does not take or this machine lacks (a Ray
+    cluster's GPUs are counted once it is reached); a Ray address nothing answers at."""
     if config.checkpoint is not None and not Path(config.checkpoint).is_file():
         what = "a folder, not a file" if Path(config.checkpoint).is_dir() else "no such file"
         raise EvaluationError(f"checkpoint {config.checkpoint}: {what}")
     if out.is_dir():
-        example = out / f"{config.agent}-{config.split}.json"
+        example = out / f"{path_safe_name(config.agent)}-{config.split}.json"
         raise EvaluationError(f"--out {out} is a folder; name the results file, e.g. {example}")
+    if (out.exists() or out.is_symlink()) and not overwrite:
+        raise EvaluationError(
+            f"--out {out} already exists (an earlier run's results): name a new results file, "
+            "or replace it with --overwrite (overwrite=True from Python)"
+        )
     in_main_thread = threading.current_thread() is threading.main_thread()
     if config.step_timeout is not None and config.plays_here() and not in_main_thread:
         raise ValueError(
@@ -533,33 +559,41 @@ def _python_call(agent: Agent | str, arguments: dict[str, Any]) -> str:
 def evaluate_agent(
     agent: Agent | str,
     tasks: str | Sequence[str] = "known",
-    split: str = "test",
-    episodes: int = 10,
+    split: str = EvalConfig.split,  # cortexmt-eval's defaults: one set, EvalConfig's
+    episodes: int = EvalConfig.episodes,
     out: str | Path | None = None,
     *,
     checkpoint: str | None = None,
     workers: int = 1,
     progress: bool = False,
+    overwrite: bool = False,
     **options: Any,
 ) -> dict[str, Any]:
-    """Scores ``agent`` (an :class:`Agent` object, or a registered name) from Python; returns
-    the results (the schema ``cortexmt-eval`` writes) and writes them to ``out`` only if
-    given. ``tasks``: as ``--tasks`` takes them (``known``, ``unknown``, a benchmark, names);
-    ``options``: the rest of :class:`EvalConfig` (``batch_size``, ``observation`` (an
-    :class:`~cortexmt.catalogue.ObservationConfig`), ``threads``, ``fewshot_demos``,
-    ``adapt``, ``agent_options``, ...).
+    """Scores ``agent`` (an :class:`Agent` object, or a name: registered, or an import path
+    ``package.module:Class``) from Python; returns the results (the schema ``cortexmt-eval``
+    writes) and writes them to ``out`` only if given (an existing file only if
+    ``overwrite``). ``tasks``: as ``--tasks`` takes them (``known``, ``unknown``, a
+    benchmark, names); ``options``: the rest of :class:`EvalConfig` (``batch_size``,
+    ``observation`` (an :class:`~cortexmt.catalogue.ObservationConfig`), ``threads``,
+    ``fewshot_demos``, ``adapt``, ``agent_options``, ...).
+
+    An object's results name its class by import path (``my_pkg.agent:MyAgent``), as
+    ``cortexmt-eval --agent`` takes it, where the class has one; a class of ``__main__`` or
+    of a function has none: its results name it by its bare name, and a
+    :class:`NotReplayable` warning says they cannot be replayed.
 
         results = cortexmt.evaluate(MyAgent(), tasks=["dmc-reacher-easy"], episodes=2)
-        results["aggregates"]["tasks_avg"]
+        results["aggregates"]["tasks_avg_subset"]  # 1 of the 12 known tasks: a subset's mean
     """
     names = [tasks] if isinstance(tasks, str) else list(tasks)
     resolved = tuple(spec.name for spec in CATALOGUE.resolve(names))
     instance = None if isinstance(agent, str) else agent
     if instance is not None and not isinstance(instance, Agent):
         raise TypeError(
-            f"agent must be an Agent object or a registered name, got {type(agent).__name__}"
+            f"agent must be an Agent object or a registered name (or an import path, "
+            f"package.module:ClassName), got {type(agent).__name__}"
         )
-    name = agent if isinstance(agent, str) else type(agent).__name__
+    name = agent if instance is None else _recorded_name(type(instance))
     call = dict(tasks=names, split=split, episodes=episodes, checkpoint=checkpoint)
     call.update(workers=workers, **options)
     options.setdefault("command", _python_call(agent, call))
@@ -572,7 +606,35 @@ def evaluate_agent(
         workers=workers,
         **options,
     )
-    return evaluate(config, out, progress=progress, agent=instance)
+    return evaluate(config, out, progress=progress, agent=instance, overwrite=overwrite)
+
+
+class NotReplayable(UserWarning):
+    """An agent object whose class no other process can import by name: its results cannot
+    be replayed (``cortexmt-leaderboard verify``)."""
+
+
+def _recorded_name(cls: type) -> str:
+    """How the results of an object of ``cls`` name their agent: its import path where it
+    has one (so it can be loaded again), else its bare name, with a :class:`NotReplayable`
+    warning."""
+    path = import_path_of(cls)
+    if path is not None:
+        return path
+    if cls.__module__ == "__main__":
+        where = "is defined in __main__ (a script or notebook)"
+    elif "<locals>" in cls.__qualname__:
+        where = f"is defined in a function ({cls.__module__}.{cls.__qualname__})"
+    else:
+        where = f"is not found at {cls.__module__}:{cls.__qualname__}"
+    warnings.warn(
+        f"{cls.__name__} {where}, so no other process can import it by name: its results "
+        f"record agent {cls.__name__!r} and cannot be replayed; define the class at the top "
+        "level of an importable module to record its import path",
+        NotReplayable,
+        stacklevel=4,  # the caller of cortexmt.evaluate
+    )
+    return cls.__name__
 
 
 def _results(

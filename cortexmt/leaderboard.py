@@ -1,14 +1,17 @@
-"""Leaderboard tooling: find the leaderboard, check submissions, compare two runs on the same
-seeds. The generated README is :mod:`cortexmt.leaderboard_readme`'s, the pictures
+"""Leaderboard tooling: find the leaderboard, check submissions, compare two runs on their
+common tasks and seeds. Entries (a method's runs) are :mod:`cortexmt.leaderboard_entries`',
+the generated pages :mod:`cortexmt.leaderboard_readme`'s, the pictures
 :mod:`cortexmt.leaderboard_charts`'.
 
 Without a folder named, the leaderboard is the one next to the package
 (``cortexmt/../leaderboard``), whatever the current folder.
 
 A submission is a results file from ``cortexmt-eval`` placed at
-``leaderboard/submissions/<agent>/<run>.json``. Validation only reads JSON: nothing in a
-submission is ever imported or executed. The agent a submission names is looked up in the
-registry (its registered class is imported, never constructed) to check its privileged flag.
+``leaderboard/submissions/<agent>/<run>.json`` (an import-path agent's folder has ``.`` for
+``:``, :func:`submission_folder`). Validation only reads JSON: nothing in a submission is
+ever executed. The agent a submission names is looked up in the registry, or by its import
+path, to check its privileged flag (the class is imported where it can be, never
+constructed; a module not importable here is taken as the file declares it, and said).
 
 Results files are read in the current schema version (:data:`SCHEMA_VERSION`): an older file
 is migrated in memory when read (:func:`migrated`), never rewritten, since a results file is
@@ -31,11 +34,19 @@ from typing import Any
 
 import numpy as np
 
-from cortexmt.agents import _entry_points
+from cortexmt.agents import (
+    AgentError,
+    AgentModuleNotFound,
+    _entry_points,
+    import_agent_class,
+    is_import_path,
+    path_safe_name,
+)
 from cortexmt.catalogue import CATALOGUE, ObservationConfig
 from cortexmt.evaluation import FIRST_SEED, SCHEMA_VERSION
 from cortexmt.fewshot import adaptation_dir
 from cortexmt.metrics import (
+    SUBSET,
     aggregates,
     mean_and_standard_error,
     possible_scores,
@@ -51,7 +62,10 @@ MAX_SUBMISSION_BYTES = 4 * 2**20
 MAX_SUBMISSION_SIZE = "4 MiB"
 #: A submission's file name, ``<run>.json``: also the text and target of its README link.
 RUN_FILE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*\.json")
-LAYOUT = "submissions/<agent>/<run>.json"
+LAYOUT = (
+    "submissions/<agent>/<run>.json (<agent>: a registered name, or an import path with '.' "
+    "for ':')"
+)
 
 
 class SubmissionError(ValueError):
@@ -196,7 +210,7 @@ def check_submission(path: Path, schema: dict[str, Any], in_board: bool = True) 
     if in_board:
         _check_agent(path, data)
     _check_split_seeds(path, data)
-    _check_tasks(path, data)
+    _check_tasks(path, data, complete=in_board)
     _check_episode_scores(path, data)
     _check_numbers(path, data)
     _check_adaptation(path, data)
@@ -223,22 +237,72 @@ def _check_run_name(path: Path) -> None:
         )
 
 
+#: What a row says of an agent given by import path whose module is not importable here.
+NOT_IMPORTABLE = "privileged as declared, agent not importable here"
+
+
+def submission_folder(agent: str) -> str:
+    """The folder of ``submissions/`` that holds the runs of ``agent``: its registered name,
+    or its import path with ``:`` made ``.`` (``my_pkg.agent:MyAgent`` ->
+    ``my_pkg.agent.MyAgent``), a name every file system takes."""
+    return path_safe_name(agent)
+
+
 def _check_agent(path: Path, data: dict[str, Any]) -> None:
-    """The folder is the agent's, and the agent is privileged exactly when its registration
-    says so: a privileged agent listed as an entry would outrank every real one."""
-    if path.parent.name != data["agent"]:
+    """The folder is the agent's, and the agent is privileged exactly when its code says so
+    (its registration, or the class its import path names): a privileged agent listed as an
+    entry would outrank every real one. An import-path agent whose module is not importable
+    here is taken as the file declares it, and its row says so (:func:`agent_check_note`)."""
+    agent = data["agent"]
+    folder = submission_folder(agent)
+    if path.parent.name != folder:
+        named = f" (an import path's folder has '.' for ':', {folder!r})" if folder != agent else ""
         raise SubmissionError(
-            f"{path}: field agent: {data['agent']!r} must match its folder {path.parent.name!r}"
+            f"{path}: field agent: {agent!r} must match its folder {path.parent.name!r}{named}"
         )
     try:
-        registered = registered_privileged(data["agent"])
+        declared = declared_privileged(agent)
     except LookupError as error:
         raise SubmissionError(f"{path}: field agent: {error.args[0]}") from None
-    if data["privileged"] != registered:
+    if declared is not None and data["privileged"] != declared:
+        by_class = is_import_path(agent)
         raise SubmissionError(
-            f"{path}: field privileged: {json.dumps(data['privileged'])}, but agent "
-            f"{data['agent']!r} is registered as {'' if registered else 'not '}privileged"
+            f"{path}: field privileged: {json.dumps(data['privileged'])}, but agent {agent!r} "
+            f"is {'declared' if by_class else 'registered as'} {'' if declared else 'not '}"
+            f"privileged{' by its class' if by_class else ''}"
         )
+
+
+def declared_privileged(agent: str) -> bool | None:
+    """The ``privileged`` flag the code of ``agent`` declares: its registration's
+    (:func:`registered_privileged`), or that of the class its import path names (its module
+    imported, the class never constructed); ``None`` where that module is not importable
+    here. Raises ``LookupError`` where there is no flag to read."""
+    if not is_import_path(agent):
+        return registered_privileged(agent)
+    try:
+        agent_class = import_agent_class(agent)
+    except AgentModuleNotFound:
+        return None
+    except (LookupError, AgentError) as error:
+        raise LookupError(str(error)) from None
+    flag = agent_class.privileged
+    if not isinstance(flag, bool):
+        raise LookupError(f"agent {agent!r} declares privileged = {flag!r}, not a bool")
+    return flag
+
+
+def agent_check_note(data: dict[str, Any]) -> str | None:
+    """What a validated file's row says of its ``privileged`` flag: :data:`NOT_IMPORTABLE`
+    for an agent given by import path whose module is not importable here (the flag taken as
+    the file declares it), ``None`` where the agent's code was checked."""
+    agent = data.get("agent")
+    if not isinstance(agent, str) or not is_import_path(agent):
+        return None
+    try:
+        return NOT_IMPORTABLE if declared_privileged(agent) is None else None
+    except LookupError:
+        return None  # a file the validator refuses: no row
 
 
 @cache
@@ -277,12 +341,14 @@ def _check_split_seeds(path: Path, data: dict[str, Any]) -> None:
         )
 
 
-def _check_tasks(path: Path, data: dict[str, Any]) -> None:
+def _check_tasks(path: Path, data: dict[str, Any], complete: bool = True) -> None:
+    """CortexMT tasks on the split's seeds; ``complete``: every task of a setting (a
+    leaderboard submission), not any subset (a quick A/B that ``compare`` reads)."""
     tasks = set(data["tasks"])
     unknown_names = sorted(tasks - KNOWN - UNKNOWN)
     if unknown_names:
         raise SubmissionError(f"{path}: field tasks: not CortexMT tasks: {unknown_names}")
-    if tasks not in (KNOWN, UNKNOWN, KNOWN | UNKNOWN):
+    if complete and tasks not in (KNOWN, UNKNOWN, KNOWN | UNKNOWN):
         missing = sorted((KNOWN if tasks & KNOWN else UNKNOWN) - tasks)
         raise SubmissionError(
             f"{path}: field tasks: a submission covers all 12 known tasks and/or all 15 "
@@ -360,6 +426,9 @@ def _check_numbers(path: Path, data: dict[str, Any]) -> None:
                     f"from the episodes ({float(value)})"
                 )
     expected = aggregates({n: e["mean"] for n, e in data["tasks"].items()})
+    if not any(key.endswith(SUBSET) for key in data["aggregates"]):
+        # a subset's file written before the ``_subset`` averages existed has none of them
+        expected = {k: v for k, v in expected.items() if not k.endswith(SUBSET)}
     if set(expected) != set(data["aggregates"]):
         raise SubmissionError(
             f"{path}: field aggregates: expected keys {sorted(expected)}, "
@@ -495,12 +564,27 @@ _COMPARISON_TITLES = {
 
 
 def _comparison_groups(names: set[str]) -> list[tuple[str, list[str]]]:
-    """The aggregates both runs have every task of: per known benchmark, then overall."""
-    return [
-        (_COMPARISON_TITLES[key], group)
-        for key, group in task_groups().items()
-        if set(group) <= names
-    ]
+    """The aggregates over the tasks both runs have, per known benchmark, then overall: whole
+    ones by their titles, those of which both ran only some (two or more: one task is its
+    own row) as the mean over those, titled with how many (``Tasks avg (2 of 12)``)."""
+    groups = []
+    for key, group in task_groups().items():
+        ran = [name for name in group if name in names]
+        if len(ran) == len(group):
+            groups.append((_COMPARISON_TITLES[key], group))
+        elif len(ran) >= 2:
+            groups.append((f"{_COMPARISON_TITLES[key]} ({len(ran)} of {len(group)})", ran))
+    return groups
+
+
+def _compared_tasks(a: Submission, b: Submission, shared: list[str]) -> str:
+    """The line that says which tasks a comparison is over, and which it leaves out."""
+    named = {frozenset(KNOWN): "the 12 known tasks", frozenset(UNKNOWN): "the 15 unseen tasks"}
+    named[frozenset(KNOWN | UNKNOWN)] = "all 27 tasks"
+    what = named.get(frozenset(shared), ", ".join(shared))
+    alone = [len(set(s.data["tasks"]) - set(shared)) for s in (a, b)]
+    left_out = f" (left out, run by one only: A {alone[0]}, B {alone[1]})" if any(alone) else ""
+    return f"Compared on the tasks both ran: {what}{left_out}."
 
 
 def _plus_minus(mean: float, error: float | None) -> str:
@@ -587,33 +671,32 @@ def _on_shared_seeds(
 
 def compare(a: Submission, b: Submission) -> str:
     """A markdown table of two runs and their difference A - B with its paired standard
-    error, over the aggregates whose tasks both ran, on the seeds both played, at the same
-    observation scale (other frames are another benchmark); then the same task by task
-    (where the gap of an aggregate comes from)."""
+    error, over the tasks both ran (any: one task each is a quick A/B), on the seeds both
+    played, at the same observation scale (other frames are another benchmark): first the
+    aggregates of those tasks (whole, or marked with how many of theirs ran), then task by
+    task (where the gap of an aggregate comes from). A line says which tasks were compared."""
     scales = [observation_of(s.path, s.data) for s in (a, b)]
     if scales[0] != scales[1]:
         raise SubmissionError(
             f"{a.path} was measured at {scales[0]}, {b.path} at {scales[1]}; runs at different "
             "observation scales (image size, render size) are not compared"
         )
-    shared = set(a.data["tasks"]) & set(b.data["tasks"])
-    groups = _comparison_groups(shared)
-    if not groups:
-        raise SubmissionError(f"{a.path} and {b.path} share no complete set of tasks")
+    shared = [s.name for s in CATALOGUE if s.name in a.data["tasks"] and s.name in b.data["tasks"]]
+    if not shared:
+        raise SubmissionError(
+            f"{a.path} and {b.path} share no task: A ran {sorted(a.data['tasks'])}, "
+            f"B ran {sorted(b.data['tasks'])}"
+        )
+    groups = _comparison_groups(set(shared))
     labels = [f"A: {_agent_label(a)}, {a.path}", f"B: {_agent_label(b)}, {b.path}"]
+    compared = _compared_tasks(a, b, shared)
     a, b, note = _on_shared_seeds(a, b, sorted(shared))
-    lines = [
-        *labels,
-        *([note] if note else []),
-        "",
-        "| aggregate | A | B | A - B (paired) |",
-        "|---|---|---|---|",
-    ]
-    for title, names in groups:
-        lines.append(_comparison_row(title, a, b, names))
-    tasks = list(dict.fromkeys(name for _, names in groups for name in names))
+    lines = [*labels, *([note] if note else []), compared]
+    if groups:
+        lines += ["", "| aggregate | A | B | A - B (paired) |", "|---|---|---|---|"]
+        lines += [_comparison_row(title, a, b, names) for title, names in groups]
     lines += ["", "| task | A | B | A - B (paired) |", "|---|---|---|---|"]
-    lines += [_comparison_row(name, a, b, [name]) for name in tasks]
+    lines += [_comparison_row(name, a, b, [name]) for name in shared]
     return "\n".join(lines)
 
 

@@ -1,6 +1,7 @@
-"""The leaderboard's pictures, drawn from the checked submissions: per-task scores (one
-panel per benchmark, the headline runs, error bars), rliable performance profiles, and
-few-shot means against the number of demos."""
+"""The leaderboard's pictures: per-task scores (one panel per benchmark, error bars) and
+rliable performance profiles of the headline entries, each entry in the colour its manifest
+keeps; few-shot means against the number of demos. Runs are drawn as submissions (an entry
+as its seeds' episodes pooled); ``styles`` gives a run its legend label and colour."""
 
 from __future__ import annotations
 
@@ -16,7 +17,6 @@ from cortexmt.leaderboard import (
     _agent_label,
     _episode_scores,
 )
-from cortexmt.leaderboard_readme import _demo_points
 from cortexmt.metrics import (
     PROFILE_TAUS,
     mean_and_standard_error,
@@ -48,6 +48,32 @@ def _legend_label(s: Submission) -> str:
     return f"{_agent_label(s)}: {s.run}"
 
 
+#: A run's legend label and colour, by its path.
+Styles = dict[Path, tuple[str, tuple]]
+GREY = (0.6, 0.6, 0.6)
+
+
+def palette() -> list[tuple]:
+    """tab10 without its grey (the references' colour): entry ``color`` indexes it."""
+    return [c for c in _pyplot().get_cmap("tab10").colors if len(set(c)) > 1]
+
+
+def _demo_points(entries: Iterable[Submission]) -> dict[str, list[tuple[int, float]]]:
+    """(demos, few-shot mean) points of the test runs, by agent and method."""
+    points: dict[str, dict[int, float]] = {}
+    for s in entries:
+        adaptation = s.data.get("adaptation")
+        if adaptation and s.data["split"] == "test":
+            key = f"{_agent_label(s)} {adaptation['method']}"
+            points.setdefault(key, {})[adaptation["demos"]] = s.data["aggregates"]["few_shot_mean"]
+    return {k: sorted(v.items()) for k, v in points.items()}
+
+
+def has_sweep(entries: Iterable[Submission]) -> bool:
+    """The demos chart is drawn once some method was run at two demo counts or more."""
+    return any(len(points) >= 2 for points in _demo_points(entries).values())
+
+
 def _colors(*row_sets: Sequence[Submission]) -> dict[str, tuple]:
     """One colour per agent, the same in every panel and picture; privileged agents (the
     reference rows) in grey."""
@@ -75,7 +101,15 @@ def render_demos_chart(entries: Iterable[Submission], path: Path) -> None:
     _save(figure, path)
 
 
-def _task_bars(axis, rows: Sequence[Submission], names: list[str], colors, title: str) -> None:
+def _style(s: Submission, colors, styles: Styles | None) -> tuple[str, tuple]:
+    if styles and s.path in styles:
+        return styles[s.path]
+    return _legend_label(s), colors.get(s.path) or colors[s.data["agent"]]
+
+
+def _task_bars(
+    axis, rows: Sequence[Submission], names: list[str], colors, title: str, styles=None
+) -> None:
     """Grouped bars: each task's mean over episodes, error bars its standard error;
     ``colors`` by agent, or by results file (its path) where several runs of one agent
     are compared."""
@@ -85,6 +119,7 @@ def _task_bars(axis, rows: Sequence[Submission], names: list[str], colors, title
         per_task = [mean_and_standard_error({n: scores[n]}) for n in names]
         means = [mean for mean, _ in per_task]
         errors = [error or 0.0 for _, error in per_task]  # None: one episode, no bar
+        label, color = _style(s, colors, styles)
         axis.bar(
             np.arange(len(names)) - 0.4 + (k + 0.5) * width,
             means,
@@ -92,8 +127,8 @@ def _task_bars(axis, rows: Sequence[Submission], names: list[str], colors, title
             yerr=errors,
             capsize=2,
             error_kw={"elinewidth": 0.8, "capthick": 0.8},
-            color=colors.get(s.path) or colors[s.data["agent"]],
-            label=_legend_label(s),
+            color=color,
+            label=label,
         )
     short = [n.split("-", 1)[1] for n in names]  # the panel names the benchmark
     axis.set_xticks(np.arange(len(names)), short, rotation=30, ha="right", fontsize=8)
@@ -109,6 +144,8 @@ def render_chart(
     few_shot: Sequence[Submission],
     path: Path,
     per_run: bool = False,
+    styles: Styles | None = None,
+    chosen: tuple[str, str] = ("best run of each agent", "best few-shot run of each agent"),
 ) -> None:
     """Per-task scores of the headline runs: the known tasks one panel per benchmark, the
     unseen tasks in a panel of their own, each set with its runs' legend. ``per_run``: any
@@ -119,8 +156,7 @@ def render_chart(
         palette = plt.get_cmap("tab10").colors
         runs = dict.fromkeys(s.path for s in [*known, *few_shot])
         colors |= {run: palette[i % len(palette)] for i, run in enumerate(runs)}
-    chosen = ("results files",) * 2 if per_run else ("best run", "best few-shot run")
-    of_each = "" if per_run else " of each agent"
+    chosen = ("results files",) * 2 if per_run else chosen
     sections = [rows for rows in (known, few_shot) if rows]
     figure = plt.figure(figsize=(15, 4.6 * len(sections)), layout="constrained")
     subfigures = np.atleast_1d(figure.subfigures(len(sections), 1))
@@ -132,16 +168,16 @@ def render_chart(
         axes = panel.subplots(1, len(BENCHMARKS), sharey=True, width_ratios=counts)
         for axis, benchmark in zip(axes, BENCHMARKS, strict=True):
             title = f"{_BENCHMARK_TITLES[benchmark]}, known tasks"
-            _task_bars(axis, known, groups[benchmark], colors, title)
+            _task_bars(axis, known, groups[benchmark], colors, title, styles)
         axes[0].set_ylabel("score (0-100), mean ± s.e.")
-        _legend(panel, axes[0], f"known tasks: {chosen[0]}{of_each}")
+        _legend(panel, axes[0], f"known tasks: {chosen[0]}")
     if few_shot:
         panel = next(subfigure)
         axis = panel.subplots()
         names = task_groups()["few_shot_mean"]
-        _task_bars(axis, few_shot, names, colors, "MetaWorld, unseen tasks (few-shot)")
+        _task_bars(axis, few_shot, names, colors, "MetaWorld, unseen tasks (few-shot)", styles)
         axis.set_ylabel("score (0-100), mean ± s.e.")
-        _legend(panel, axis, f"unseen tasks: {chosen[1]}{of_each}")
+        _legend(panel, axis, f"unseen tasks: {chosen[1]}")
     _save(figure, path)
 
 
@@ -160,7 +196,10 @@ def _legend(panel, axis, title: str) -> None:
 
 
 def render_profile_chart(
-    known: Sequence[Submission], few_shot: Sequence[Submission], path: Path
+    known: Sequence[Submission],
+    few_shot: Sequence[Submission],
+    path: Path,
+    styles: Styles | None = None,
 ) -> None:
     """rliable performance profiles (score distributions with 95 % bands) of the headline
     runs, on the known tasks and on the unseen ones."""
@@ -171,8 +210,8 @@ def render_profile_chart(
     sections = [
         (rows, key, title)
         for rows, key, title in (
-            (known, "tasks_avg", "Known tasks (12), best run of each agent"),
-            (few_shot, "few_shot_mean", "Unseen tasks (15, few-shot), best run of each agent"),
+            (known, "tasks_avg", "Known tasks (12)"),
+            (few_shot, "few_shot_mean", "Unseen tasks (15, few-shot)"),
         )
         if rows
     ]
@@ -181,14 +220,15 @@ def render_profile_chart(
     )
     for axis, (rows, key, title) in zip(axes[0], sections, strict=True):
         names = task_groups()[key]
-        matrices = {_legend_label(s): score_matrix(_episode_scores(s, names)) for s in rows}
+        labels = {s.path: _style(s, colors, styles) for s in rows}
+        matrices = {labels[s.path][0]: score_matrix(_episode_scores(s, names)) for s in rows}
         profiles, bands = performance_profiles(matrices)
         plot_utils.plot_performance_profiles(
             profiles,
             PROFILE_TAUS,
             performance_profile_cis=bands,
             ax=axis,
-            colors={_legend_label(s): colors[s.data["agent"]] for s in rows},
+            colors=dict(labels.values()),
             xlabel=r"score threshold $\tau$ (0-100)",
             ylabel=r"fraction of episodes with score $> \tau$",
             xticks=[0, 25, 50, 75, 100],
@@ -200,3 +240,25 @@ def render_profile_chart(
             fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.17), ncols=1, frameon=False
         )
     _save(figure, path)
+
+
+def render_entry_charts(
+    known: Sequence, unseen: Sequence, per_task_path: Path, profile_path: Path
+) -> None:
+    """The leaderboard's two charts of its headline rows (``EntryRow``: the entry with its
+    pooled run): each entry in its manifest's colour, references in grey."""
+    colors = palette()
+    styles: Styles = {
+        row.pooled.path: (
+            f"{row.entry.name}{' †' if row.privileged else ''}"
+            + (f" ({len(row.runs)} seeds)" if len(row.runs) > 1 else ""),
+            GREY if row.privileged else colors[row.entry.color % len(colors)],
+        )
+        for row in [*known, *unseen]
+    }
+    rows = [r.pooled for r in known], [r.pooled for r in unseen]
+    if not any(rows):
+        return
+    chosen = ("headline entries and references",) * 2
+    render_chart(*rows, per_task_path, styles=styles, chosen=chosen)
+    render_profile_chart(*rows, profile_path, styles=styles)

@@ -48,20 +48,32 @@ def task_groups() -> dict[str, list[str]]:
     return groups
 
 
+#: The suffix of an aggregate over only some of its tasks: ``tasks_avg_subset`` is the mean
+#: of the known tasks a run played when it did not play all 12.
+SUBSET = "_subset"
+
+
 def aggregates(task_means: Mapping[str, float]) -> dict[str, float]:
     """Per-benchmark means, "Benchmarks avg", "Tasks avg" and the few-shot mean.
 
-    Each aggregate is present only when every task it averages is in ``task_means``.
+    An aggregate whose tasks are all in ``task_means`` has its own key (``tasks_avg``, the
+    paper's numbers, which the leaderboard ranks by). One of which only some were run is the
+    mean over those, marked by its key, ``<key>_subset`` (``dmc_subset``,
+    ``tasks_avg_subset``): a run on a few tasks gets its averages without passing for the
+    protocol's. "Benchmarks avg" needs the three benchmarks whole.
     """
-    result = {
-        key: _mean(task_means[n] for n in names)
-        for key, names in task_groups().items()
-        if all(n in task_means for n in names)
-    }
+    result = {}
+    for key, names in task_groups().items():
+        ran = [n for n in names if n in task_means]
+        if ran:
+            result[key if len(ran) == len(names) else key + SUBSET] = _mean(
+                task_means[n] for n in ran
+            )
     if all(b in result for b in BENCHMARKS):
         result["benchmarks_avg"] = _mean(result[b] for b in BENCHMARKS)
     order = [*BENCHMARKS, "benchmarks_avg", "tasks_avg", "few_shot_mean"]  # as results files read
-    return {key: result[key] for key in order if key in result}
+    keys = [key for name in order for key in (name, name + SUBSET)]
+    return {key: result[key] for key in keys if key in result}
 
 
 def _mean(values) -> float:

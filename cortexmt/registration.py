@@ -37,6 +37,7 @@ def load_backend(spec: TaskSpec) -> type[gym.Env]:
 PIXEL_LAYOUTS = {
     "frames": f"pixels ({FRAME_STACK}, H, W, 3), the default",
     "channels": f"pixels (H, W, {3 * FRAME_STACK}), one channels-last image",
+    "frame": "frame (H, W, 3), the newest frame alone, as the datasets store it",
 }
 
 
@@ -90,7 +91,11 @@ def make_task_env(
     ``pixel_layout``: ``"frames"`` (default) gives ``pixels`` of shape ``(3, H, W, 3)``,
     the last 3 frames oldest first; ``"channels"`` gives the same frames as one
     ``(H, W, 9)`` uint8 image, oldest frame's RGB in channels 0-2, which
-    stable-baselines3 treats as an image (``NatureCNN``). It needs ``pixels=True``.
+    stable-baselines3 treats as an image (``NatureCNN``); ``"frame"`` gives ``frame`` of
+    shape ``(H, W, 3)``, the newest frame alone (``pixels[-1]`` of the default layout): the
+    observation a demonstration dataset stores per step, so ``recover_environment()`` of a
+    CortexMT Minari dataset makes the env in this layout and its spaces are the dataset's.
+    Each needs ``pixels=True``.
 
     ``state=True`` adds ``state``: the simulator's full observation as a float32 vector
     (DMC: the suite's observation dict flattened, as the SAC experts read it; MetaWorld:
@@ -104,6 +109,12 @@ def make_task_env(
     check_options(pixels, pixel_layout, state)
     scale = observation_config(image_size, render_size, observation)
     spec = CATALOGUE.get(task)
+    if pixels:
+        # Before the simulator's import, which may load PyOpenGL (dm_control does): a GL
+        # setting that cannot work is then one line here, not a failure inside it.
+        from cortexmt.rendering import use_requested_gl_backend
+
+        use_requested_gl_backend()
     env = load_backend(spec)(
         spec,
         observation=scale,
@@ -114,7 +125,7 @@ def make_task_env(
     if state:
         env = AddState(env)
     env = PadProprio(env)
-    if pixels:
+    if pixels and pixel_layout != "frame":
         env = StackFrames(env)
         if pixel_layout == "channels":
             env = StackChannels(env)

@@ -17,6 +17,16 @@ of hanging: use ``context="spawn"`` (or ``"forkserver"``) there. Renderers are c
 when collected or at interpreter exit, so a script that never calls ``env.close()``
 exits without MuJoCo's ``__del__`` errors.
 
+GL backend. MuJoCo reads ``MUJOCO_GL`` once, when it is first imported; ``import cortexmt``
+sets it to ``osmesa`` if unset. A script that imports mujoco first (directly, or through
+gymnasium_robotics, dm_control or metaworld) with ``MUJOCO_GL`` unset has MuJoCo's windowed
+backend (GLFW), which needs a display. The backend is therefore checked where the first
+renderer is made (:func:`use_requested_gl_backend`): if MuJoCo loaded another backend than
+``MUJOCO_GL`` names (``osmesa`` or ``egl``), the named one is loaded then, which is still
+possible as long as no other code has loaded PyOpenGL for another platform; otherwise a
+:class:`GLBackendError` says in one line what to set. Every import order renders the same
+frames.
+
 Video. ``gymnasium.wrappers.RecordVideo`` needs moviepy, which CortexMT does not depend
 on; ``render_mode="rgb_array"`` gives the latest frame, at ``image_size``, which imageio
 (a dependency, with its ffmpeg plugin) writes as a video::
@@ -47,8 +57,11 @@ does); ``imageio.mimsave("walker.gif", frames, duration=1000 / fps, loop=0)`` wr
 
 from __future__ import annotations
 
+import atexit
+import importlib
 import math
 import os
+import sys
 import weakref
 
 import mujoco
@@ -59,6 +72,74 @@ from cortexmt.catalogue import Camera, ObservationConfig, RenderSettings
 #: The process that created a renderer while llvmpipe rasterised on threads of its own
 #: (osmesa with ``LP_NUM_THREADS`` other than 0): its forked children cannot render.
 _threaded_osmesa_pid: int | None = None
+
+
+#: The headless backends MuJoCo can load after its import: ``MUJOCO_GL`` value -> the
+#: PyOpenGL platform (``PYOPENGL_PLATFORM``) it runs on.
+HEADLESS_GL_PLATFORMS = {"osmesa": "osmesa", "egl": "egl"}
+#: The loaded PyOpenGL platforms (their modules' names) each backend works beside: PyOpenGL 4
+#: serves EGL from its Linux platform, which serves GLX too.
+_COMPATIBLE_PLATFORMS = {"osmesa": {"osmesa"}, "egl": {"egl", "linux"}}
+
+
+class GLBackendError(RuntimeError):
+    """The GL backend ``MUJOCO_GL`` names cannot be loaded in this process."""
+
+
+def _loaded_gl_backend() -> str | None:
+    """The backend MuJoCo renders with now (``glfw``, ``osmesa``, ``egl``, ...), ``None`` if
+    it loaded none (``MUJOCO_GL=disable``)."""
+    from mujoco import gl_context
+
+    context = gl_context.GLContext
+    return None if context is None else context.__module__.rpartition(".")[2]
+
+
+def _loaded_pyopengl_platform() -> str | None:
+    """The platform PyOpenGL was loaded for (``osmesa``, ``egl``, ``linux`` for GLX, ...);
+    ``None`` while PyOpenGL is not loaded, when any platform can still be chosen."""
+    module = sys.modules.get("OpenGL.platform")
+    platform = getattr(module, "PLATFORM", None)
+    return None if platform is None else type(platform).__module__.rpartition(".")[2]
+
+
+def use_requested_gl_backend() -> None:
+    """Makes ``mujoco.Renderer`` use the headless backend ``MUJOCO_GL`` names, if MuJoCo
+    loaded another one when it was imported (it reads ``MUJOCO_GL`` only then). Any other
+    value of ``MUJOCO_GL`` (``glfw``, ``glx``, ...) is the user's choice and left alone.
+
+    Raises :class:`GLBackendError` where the backend can no longer be loaded: PyOpenGL is
+    already loaded for another platform, ``PYOPENGL_PLATFORM`` names another one, or the
+    backend's GL library is missing."""
+    wanted = os.environ.get("MUJOCO_GL", "").strip().lower()
+    platform = HEADLESS_GL_PLATFORMS.get(wanted)
+    loaded = _loaded_gl_backend()
+    if platform is None or loaded == wanted:
+        return
+    fix = (
+        f"set MUJOCO_GL={wanted} (and PYOPENGL_PLATFORM={platform}) in the environment before "
+        "Python starts, e.g. `export MUJOCO_GL=osmesa PYOPENGL_PLATFORM=osmesa`"
+    )
+    chosen = os.environ.get("PYOPENGL_PLATFORM", platform).strip().lower()
+    loaded_platform = _loaded_pyopengl_platform()
+    if chosen != platform or loaded_platform not in {None, *_COMPATIBLE_PLATFORMS[wanted]}:
+        raise GLBackendError(
+            f"cannot render headless: MuJoCo was imported before MUJOCO_GL={wanted} was set "
+            f"(it loaded its {loaded or 'disabled'!r} GL backend) and PyOpenGL is set for the "
+            f"{loaded_platform or chosen!r} platform, not {platform!r}; {fix}"
+        )
+    os.environ["PYOPENGL_PLATFORM"] = platform
+    try:
+        backend = importlib.import_module(f"mujoco.{wanted}")
+    except (ImportError, AttributeError, OSError) as error:
+        library = "Mesa's OSMesa (Debian: libosmesa6)" if wanted == "osmesa" else "libEGL"
+        raise GLBackendError(
+            f"cannot load MuJoCo's {wanted!r} GL backend ({error}); it needs {library}, "
+            "see docs/install.md"
+        ) from None
+    from mujoco import gl_context
+
+    gl_context.GLContext = backend.GLContext  # what mujoco.Renderer makes its context with
 
 
 def _osmesa_threaded() -> bool:
@@ -81,6 +162,27 @@ def _check_not_forked_from_threaded_osmesa() -> None:
             "context (e.g. gym.make_vec(..., vector_kwargs={'context': 'spawn'})), or leave "
             "LP_NUM_THREADS unset before importing cortexmt (it then defaults to 0)"
         )
+
+
+#: The renderers not yet closed, for :func:`_close_open_renderers` at exit.
+_open_renderers: weakref.WeakSet[FrameRenderer] = weakref.WeakSet()
+_closing_at_exit = False
+
+
+def _close_open_renderers() -> None:
+    for renderer in list(_open_renderers):
+        renderer.close()
+
+
+def _close_at_exit_before_the_gl_backend() -> None:
+    """Closes open renderers at exit before the GL backend's own exit hook runs (EGL's
+    ``eglTerminate``, registered when the first context is made; after it, freeing a
+    context raises): exit hooks run last registered first, so this one is registered once
+    the first context exists."""
+    global _closing_at_exit
+    if not _closing_at_exit:
+        atexit.register(_close_open_renderers)
+        _closing_at_exit = True
 
 
 def _close_renderer(renderer: mujoco.Renderer, pid: int) -> None:
@@ -131,11 +233,14 @@ class FrameRenderer:
                     f"({model.vis.global_.offwidth}x{model.vis.global_.offheight})"
                 )
         _check_not_forked_from_threaded_osmesa()
+        use_requested_gl_backend()
         self._renderer = mujoco.Renderer(model, height=self.render_size, width=self.render_size)
         global _threaded_osmesa_pid
         if _threaded_osmesa_pid is None and _osmesa_threaded():
             _threaded_osmesa_pid = os.getpid()
         self._finalizer = weakref.finalize(self, _close_renderer, self._renderer, os.getpid())
+        _open_renderers.add(self)
+        _close_at_exit_before_the_gl_backend()
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = settings.shadows
         self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = settings.reflections
         self._model = model

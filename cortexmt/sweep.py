@@ -27,7 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cortexmt.agents import list_agents
+from cortexmt.agents import is_import_path, list_agents
 
 #: What an entry may hold: ``agent`` and ``out`` are required.
 FIELDS = ("agent", "out", "checkpoint", "agent_options")
@@ -102,10 +102,10 @@ def _entry(where: str, entry: Any) -> SweepRun:
     for field in ("agent", "out", "checkpoint"):
         if field in entry and (not isinstance(entry[field], str) or not entry[field]):
             raise SweepError(f"{where}: {field} must be a non-empty string, got {entry[field]!r}")
-    if entry["agent"] not in list_agents():
+    if entry["agent"] not in list_agents() and not is_import_path(entry["agent"]):
         raise SweepError(
             f"{where}: no agent named {entry['agent']!r}; registered agents: "
-            f"{', '.join(list_agents())}"
+            f"{', '.join(list_agents())} (or an import path, package.module:Class)"
         )
     checkpoint = entry.get("checkpoint")
     if checkpoint is not None and not Path(checkpoint).is_file():

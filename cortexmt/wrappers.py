@@ -3,7 +3,9 @@
 Applied in this order by :func:`cortexmt.registration.make_task_env`:
 ``SuccessInfo`` -> [``AddState``] -> ``PadProprio`` -> ``StackFrames`` -> [``StackChannels``]
 -> ``PadAction`` (then gymnasium's ``TimeLimit``); the bracketed ones only when asked for
-(``state=True``, ``pixel_layout="channels"``).
+(``state=True``, ``pixel_layout="channels"``; ``pixel_layout="frame"`` leaves out
+``StackFrames``). The env they make is the interface's contract: ``env.unwrapped`` is the
+native backend under them, with the task's own action, proprio and one frame.
 """
 
 from __future__ import annotations
@@ -44,7 +46,13 @@ def _check_dict_key(env: gym.Env, key: str, wrapper: str) -> spaces.Box:
 
 
 class PadProprio(gym.ObservationWrapper):
-    """Zero-pads ``proprio`` to ``size`` so that every task's vector has the same length."""
+    """Zero-pads ``proprio`` to ``size`` so that every task's vector has the same length.
+
+    Its space is unbounded, whatever the backend declares: every task shares one space (one
+    vector env can mix benchmarks, one policy reads them all), so it must hold each task's
+    proprio, and Adroit's joint positions have no bound (its backend says why). A
+    backend's own bounds are on ``env.unwrapped.observation_space`` (MetaWorld's).
+    """
 
     def __init__(self, env: gym.Env, size: int = PROPRIO_SIZE) -> None:
         super().__init__(env)

@@ -1,4 +1,10 @@
-"""Adroit hand backend (gymnasium-robotics): proprio = the hand's joint positions."""
+"""Adroit hand backend (gymnasium-robotics): proprio = the hand's joint positions.
+
+Proprio stays unbounded (``check_env`` warns so): gymnasium-robotics declares the hand's
+observation unbounded, and the joint ranges are soft limits that contacts push past (under
+random actions relocate's thumb left its range by 0.37 rad), so they bound no observation.
+Since every task shares the unified space, the unified proprio is unbounded for all 27.
+"""
 
 from __future__ import annotations
 

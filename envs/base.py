@@ -2,7 +2,14 @@
 
 A backend is a native-sized Gymnasium env: its action has the task's own ``action_dim``
 components, its observation is ``{"frame": (H, W, 3) uint8, "proprio": (proprio_dim,)}``.
-The wrappers in :mod:`cortexmt.wrappers` turn it into the unified interface.
+The wrappers in :mod:`cortexmt.wrappers` turn it into the unified interface. That wrapped
+env, what ``gym.make`` returns, is the contract agents and checkers see; ``env.unwrapped`` is
+this native backend, whose spaces differ (``check_env(env.unwrapped)`` checks the backend).
+
+A backend's proprio bounds are the simulator's own where it declares bounds its
+observations keep (MetaWorld's hand box and gripper range), else unbounded (Adroit: see its
+backend). The unified env's proprio is unbounded for every task: all 27 share one space,
+which must hold Adroit's (:class:`~cortexmt.wrappers.PadProprio`).
 """
 
 from __future__ import annotations
@@ -58,6 +65,15 @@ class SimulatorEnv(gym.Env):
         self.last_success = False
 
     # --- what a backend implements ----------------------------------------------------
+
+    def _bound_proprio(self, low: np.ndarray, high: np.ndarray) -> None:
+        """Declares the simulator's bounds of the native proprio vector (they replace the
+        unbounded default); float32, as the observations are."""
+        shape = (self.task.proprio_dim,)
+        proprio = spaces.Box(
+            np.asarray(low, np.float32), np.asarray(high, np.float32), shape, np.float32
+        )
+        self.observation_space = spaces.Dict({**self.observation_space.spaces, "proprio": proprio})
 
     @abstractmethod
     def _reset_simulator(self, seed: int) -> np.ndarray:

@@ -28,6 +28,10 @@ class MetaWorldEnv(SimulatorEnv):
         self.simulator._partially_observable = True
         self.simulator._set_task_called = True
         self.simulator.max_path_length = task.horizon
+        # MetaWorld's own bounds of hand xyz and gripper opening (`obs[:4]`), which its
+        # observations keep (the arm's target is clipped inside them).
+        native = self.simulator.observation_space
+        self._bound_proprio(native.low[: task.proprio_dim], native.high[: task.proprio_dim])
 
     def _reset_simulator(self, seed: int) -> np.ndarray:
         self.simulator.seed(seed)

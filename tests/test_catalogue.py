@@ -1,5 +1,4 @@
 import dataclasses
-import os
 import subprocess
 import sys
 
@@ -118,10 +117,3 @@ def test_task_spec_is_frozen():
     spec: TaskSpec = CATALOGUE.get("adroit-pen")
     with pytest.raises(dataclasses.FrozenInstanceError):
         spec.horizon = 5
-
-
-def test_importing_mujoco_first_without_a_gl_backend_warns():
-    code = "import mujoco, warnings; warnings.simplefilter('error'); import cortexmt"
-    env = {k: v for k, v in os.environ.items() if k != "MUJOCO_GL"}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
-    assert out.returncode != 0 and "MUJOCO_GL=osmesa" in out.stderr

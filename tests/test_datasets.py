@@ -94,6 +94,70 @@ def test_minari_users_find_the_datasets_and_rebuild_the_stacks(fake_dataset, mon
         minari_dataset("metaworld-hammer", SMALL, home)
 
 
+def test_a_datasets_spaces_are_what_it_stores_and_its_recovered_envs(fake_dataset):
+    """The dataset's spaces say what its arrays are, and ``recover_environment()`` emits
+    exactly that (one frame per step); ``is_success`` sits beside ``success``."""
+    import gymnasium as gym
+
+    from cortexmt.datasets import minari_dataset
+
+    home, written = fake_dataset
+    dataset = minari_dataset(TASK, SMALL, home)
+    assert dataset.observation_space["frame"] == gym.spaces.Box(0, 255, (8, 8, 3), np.uint8)
+    episode = next(dataset.iterate_episodes())
+    assert dataset.observation_space["frame"].contains(episode.observations["frame"][0])
+    np.testing.assert_array_equal(episode.infos["is_success"], written[0]["success"])
+    np.testing.assert_array_equal(episode.infos["success"], written[0]["success"])
+    evaluation = dataset.recover_environment(eval_env=True)
+    assert evaluation.observation_space == dataset.observation_space
+    evaluation.close()
+    env = dataset.recover_environment()
+    assert (env.observation_space, env.action_space) == (
+        dataset.observation_space,
+        dataset.action_space,
+    )
+    observation, info = env.reset(seed=0)
+    env.close()
+    assert observation["frame"].shape == (8, 8, 3) and info["is_success"] is False
+    described = dataset.storage.metadata["description"]
+    assert "stack_frames" in described and "`minari download` cannot fetch them" in described
+
+
+def test_minari_finds_the_datasets_with_no_variable_once_the_printed_line_is_run(
+    tmp_path, monkeypatch, capsys
+):
+    import subprocess
+
+    import minari
+
+    import cortexmt.collection as collection
+    from cortexmt.cli.collect import main
+    from cortexmt.datasets import minari_setup_line
+
+    monkeypatch.setenv("CORTEXMT_HOME", str(tmp_path / "cortexmt"))
+    monkeypatch.setenv("HOME", str(tmp_path / "user"))  # Minari's default: ~/.minari/datasets
+    monkeypatch.delenv("MINARI_DATASETS_PATH", raising=False)
+    monkeypatch.setattr(
+        collection, "record_episode", lambda spec, seed, size, make_expert: fake_episode(seed, 4)
+    )
+    assert main(["--tasks", TASK, "--demos", "2", "--image-size", "8"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    dataset_id = f"cortexmt/{TASK}/expert-8px-v0"
+    with pytest.raises(FileNotFoundError):
+        minari.load_dataset(dataset_id)  # before: found only with MINARI_DATASETS_PATH set
+    prefix = "for minari.load_dataset(ID) with no variable set, once: "
+    assert prefix in last
+    subprocess.run(last.split(prefix)[1], shell=True, check=True)
+    assert minari.load_dataset(dataset_id).total_episodes == 2
+    assert dataset_id in minari.list_local_datasets()
+    assert minari_setup_line().startswith("minari.load_dataset(ID) reads them")
+    # Someone else's folder where the link would go: left alone, the variable is the way.
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "elsewhere"))
+    (tmp_path / "elsewhere" / "cortexmt").mkdir(parents=True)
+    assert "is another folder" in minari_setup_line()
+    assert f"MINARI_DATASETS_PATH={tmp_path / 'cortexmt' / 'datasets'}" in minari_setup_line()
+
+
 def test_windows_repeat_the_first_frame_and_share_storage(fake_dataset):
     home, _ = fake_dataset
     windows = DemoWindows([TASK], SMALL, home, demos=2)

@@ -44,7 +44,7 @@ ACTION_TOLERANCE = 1e-3
 WORKER = Path(__file__).parent / "ddp_worker.py"
 #: The run: warm-up epoch on cached encoder outputs (i.i.d. batches, middle adapters held),
 #: then full steps through the last block from a cached frozen prefix (runs of 8 samples).
-RUN = ["--preset", "c-middle-c-top-last1", "--tasks", *TASKS, "--batch-size", "16"]
+RUN = ["--preset", "c-middle-c-top-last1", "--tasks", *TASKS, "--batch-size", "16", "--demos", "2"]
 RUN += ["--steps-per-epoch", "10", "--warmup-epochs", "1", "--val-every", "1"]
 
 

@@ -19,6 +19,49 @@ def test_gymnasium_check_env(task):
     env.close()
 
 
+@pytest.mark.parametrize(
+    "task, unbounded",
+    [("adroit-pen", True), ("dmc-reacher-easy", False), ("metaworld-hammer", False)],
+)
+def test_a_backend_declares_its_simulators_proprio_bounds_where_it_has_them(task, unbounded):
+    """``check_env(env.unwrapped)`` warns of unbounded proprio only for Adroit, whose joint
+    limits are soft (contacts push past them); MetaWorld's backend takes its simulator's
+    bounds, DMC has no proprio. The unified env's proprio is unbounded for every task: one
+    space for all 27, which must hold Adroit's."""
+    import warnings
+
+    env = make(task)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+    infinite = [str(w.message) for w in caught if "infinity" in str(w.message)]
+    assert bool(infinite) == unbounded, infinite
+    assert env.observation_space["proprio"] == make("adroit-pen").observation_space["proprio"]
+
+
+def _metaworld_task_params():
+    """One MetaWorld task quick; the other 19 (~1 s each, pixels off) as slow checks."""
+    names = [spec.name for spec in cortexmt.CATALOGUE if spec.benchmark == "metaworld"]
+    return [
+        name if name == "metaworld-hammer" else pytest.param(name, marks=pytest.mark.slow)
+        for name in names
+    ]
+
+
+@pytest.mark.parametrize("task", _metaworld_task_params())
+def test_metaworld_proprio_stays_within_the_bounds_its_backend_declares(task, random_actions):
+    env = make(task, pixels=False)
+    space = env.unwrapped.observation_space["proprio"]
+    assert np.isfinite(space.low).all() and np.isfinite(space.high).all()
+    observations = [env.reset(seed=0)[0]]
+    observations += [env.step(action)[0] for action in random_actions(200, seed=2)]
+    env.close()
+    native = [o["proprio"][: space.shape[0]] for o in observations]
+    outside = [i for i, proprio in enumerate(native) if not space.contains(proprio)]
+    assert not outside, f"steps {outside[:5]} left {space}"
+
+
 @pytest.mark.parametrize("task", ALL_TASKS)
 def test_unified_spaces(task):
     env = make(task)

@@ -123,9 +123,13 @@ def _first(marker):
     return True
 '''
 
+#: A module whose import fails (a missing driver, say): found, then refused in one line.
+FAULTY_IMPORT = 'raise RuntimeError("needs a GPU driver")\n'
+
 ENTRY_POINTS = """
 [cortexmt.agents]
 still = faulty_agents:Still
+raises-on-import = faulty_import:Agent
 raises-in-act = faulty_agents:RaisesInAct
 raises-in-reset = faulty_agents:RaisesInReset
 raises-in-init = faulty_agents:RaisesInInit
@@ -144,7 +148,7 @@ def agents(tmp_path, monkeypatch):
     site = install_agent_package(
         tmp_path / "site",
         "faulty-agents",
-        {"faulty_agents": FAULTY_AGENTS},
+        {"faulty_agents": FAULTY_AGENTS, "faulty_import": FAULTY_IMPORT},
         ENTRY_POINTS,
         monkeypatch,
     )
@@ -208,8 +212,32 @@ def _cli(capsys, out: Path, *arguments: str) -> tuple[int, str]:
             rf"agent 'reads-pixels' on {TASK}, step 0: act read observations"
             r"\['pixels'\], but the agent declares needs_pixels = False",
         ),
+        (
+            "raises-on-import",
+            r"agent 'raises-on-import' \(faulty_import:Agent\) could not be imported: "
+            "RuntimeError: needs a GPU driver",
+        ),
+        (
+            "faulty_import:Agent",
+            r"agent 'faulty_import:Agent': module 'faulty_import' raised on import: "
+            "RuntimeError: needs a GPU driver",
+        ),
+        (
+            "faulty_agents:RaisesInAct",
+            rf"agent 'faulty_agents:RaisesInAct' on {TASK}, step 2: act raised RuntimeError: "
+            "boom in act",
+        ),
     ],
-    ids=["act", "reset", "constructor", "not-an-agent", "pixels"],
+    ids=[
+        "act",
+        "reset",
+        "constructor",
+        "not-an-agent",
+        "pixels",
+        "import",
+        "import-by-path",
+        "act-by-path",
+    ],
 )
 def test_a_failing_agent_is_one_line_naming_it(agents, tmp_path, capsys, agent, message):
     code, stderr = _cli(capsys, tmp_path / "r.json", "--agent", agent)

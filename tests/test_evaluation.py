@@ -41,7 +41,8 @@ def test_same_agent_and_seeds_give_identical_scores(tmp_path):
     second = evaluate(_config(batch_size=1, workers=2), tmp_path / "b.json", progress=False)
     assert _scores(first) == _scores(second)  # batching and processes change nothing
     assert [e["seed"] for e in first["tasks"][TASK]["episodes"]] == [400, 401, 402]
-    assert first["aggregates"] == {}  # one task completes no aggregate
+    mean = float(np.mean(_scores(first)))  # one task completes no aggregate: subsets only
+    assert first["aggregates"] == {"dmc_subset": mean, "tasks_avg_subset": mean}
     assert json.loads((tmp_path / "a.json").read_text())["command"] == ""
     assert not list(tmp_path.glob("*.partial.*"))  # the journal goes once results are written
 
@@ -209,6 +210,40 @@ def test_an_agent_object_is_scored_from_python_without_a_file(tmp_path, monkeypa
         evaluate_agent(agent, tasks=[TASK], episodes=1, workers=2)
     with pytest.raises(TypeError, match="an Agent object or a registered name"):
         evaluate_agent(StillAgent(), tasks=[TASK], episodes=1)
+
+
+def test_the_python_api_and_cortexmt_eval_share_one_set_of_defaults():
+    import inspect
+
+    import cortexmt
+    from cortexmt.cli.eval import _parser
+    from cortexmt.evaluation import evaluate_agent
+
+    protocol = {"split": EvalConfig.split, "episodes": EvalConfig.episodes}
+    assert protocol == {"split": "test", "episodes": 100}  # the paper's: 100 test episodes
+    for function in (cortexmt.evaluate, evaluate_agent):
+        parameters = inspect.signature(function).parameters
+        assert {key: parameters[key].default for key in protocol} == protocol, function
+    parser = _parser()
+    assert {key: parser.get_default(key) for key in protocol} == protocol
+
+
+def test_a_run_on_some_tasks_gets_its_averages_marked_as_a_subset(tmp_path):
+    from cortexmt.evaluation import evaluate_agent
+    from cortexmt.leaderboard import _check_numbers
+
+    tasks = [TASK, "metaworld-hammer"]
+    out = tmp_path / "two.json"
+    results = evaluate_agent("random", tasks=tasks, split="val", episodes=2, out=out)
+    means = {name: results["tasks"][name]["mean"] for name in tasks}
+    # The README's own line: no KeyError on a subset, and the key says what it averages.
+    assert results["aggregates"] == {
+        "dmc_subset": means[TASK],
+        "metaworld_subset": means["metaworld-hammer"],
+        "tasks_avg_subset": (means[TASK] + means["metaworld-hammer"]) / 2,
+    }
+    # The validator recomputes the aggregates the same way: the file's numbers hold.
+    _check_numbers(out, json.loads(out.read_text()))
 
 
 # --- resumed runs: the journal, the checkpoint it was played with, one process per --out ---

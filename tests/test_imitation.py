@@ -75,7 +75,7 @@ def test_a_validation_records_the_eval_command_that_reproduces_it(tmp_path, monk
 
     seen = []
 
-    def evaluate(eval_config, out, progress=True):
+    def evaluate(eval_config, out, progress=True, overwrite=False):
         seen.append((eval_config, str(out)))
         return {"tasks": {}}
 

@@ -9,8 +9,7 @@ import pytest
 from cortexmt.catalogue import CATALOGUE
 from cortexmt.cli.leaderboard import main
 from cortexmt.leaderboard import SubmissionError, check_all_submissions, check_submission
-from cortexmt.leaderboard_readme import render
-from cortexmt.metrics import aggregates, interval_estimates, mean_and_standard_error
+from cortexmt.metrics import aggregates, mean_and_standard_error
 
 SCHEMA = Path(__file__).parents[1] / "leaderboard" / "schema.json"
 
@@ -221,77 +220,7 @@ def test_nan_malformed_and_duplicate_tasks_are_rejected(board):
             check_submission(path, schema())
 
 
-def test_render_writes_tables_and_detects_a_stale_readme(board):
-    write(board, results())
-    write(
-        board, results(agent="oracle", tags=("known", "unknown"), privileged=True), agent="oracle"
-    )
-    assert render(board, check=True) is False  # nothing rendered yet
-    render(board)
-    text = (board / "README.md").read_text()
-    assert "| 1 | demo | [run](submissions/demo/run.json) | test | 3 |" in text
-    assert "oracle †" in text and "few-shot mean" in text
-    assert (board / "per_task.png").stat().st_size > 1000
-    assert render(board, check=True) is True
-    write(board, results(agent="late"), agent="late")
-    assert main(["render", "--check", "--root", str(board)]) == 1
-    assert len(check_all_submissions(board)) == 3
-
-
-def test_rows_of_one_agent_are_told_apart_by_checkpoint_and_options(board):
-    def trained(name, sha="0" * 64, **options):
-        data = results(agent="adapters")
-        data["checkpoint"] = {"path": f"policies/weights/{name}.safetensors", "sha256": sha}
-        data["agent_options"] = options
-        return data
-
-    write(board, trained("adapters-cpu"), agent="adapters", run="f")
-    write(board, trained("adapters-no-adapters-cpu"), agent="adapters", run="b")
-    write(board, trained("adapters-cpu", task_embedding="random"), agent="adapters", run="g")
-    write(board, trained("adapters-cpu", sha="ab" * 32), agent="adapters", run="f-retrained")
-    data = trained("unused")
-    data["checkpoint"]["path"] = "runs/adapters-no-adapters-s0/epoch030.safetensors"
-    write(board, data, agent="adapters", run="b-epoch30")
-    render(board)
-    text = (board / "README.md").read_text()
-    assert "| adapters (adapters-cpu@00000000) | [f](submissions/adapters/f.json) |" in text
-    assert "| adapters (adapters-no-adapters-cpu@00000000) | [b](" in text
-    assert "| adapters (adapters-cpu@00000000, task_embedding=random) | [g](" in text
-    assert "| adapters (adapters-cpu@abababab) | [f-retrained](" in text
-    assert "| adapters (adapters-no-adapters-s0/epoch030@00000000) | [b-epoch30](" in text
-
-
-#: The interquartile mean of HAND_SCORES' 24 episode scores: sorted, they are seven 0s, 10,
-#: 20, 20, 30, 30, 30, 50, 80, 80, 90 and seven 100s; the lowest and highest quarters (six
-#: each) left out, the middle twelve are 0, 10, 20, 20, 30, 30, 30, 50, 80, 80, 90, 100,
-#: which sum to 540: 540 / 12 = 45.0.
 HAND_IQM = 45.0
-
-
-def test_headline_scores_carry_their_standard_error_interval_and_iqm(board):
-    write(board, hand_scored())
-    render(board)
-    row = next(line for line in (board / "README.md").read_text().splitlines() if "[run]" in line)
-    # Adroit, DMC, MetaWorld, Benchmarks avg, then Tasks avg ± its standard error (above),
-    # its bootstrap interval and the IQM with its interval.
-    prefix = (
-        "| 1 | demo | [run](submissions/demo/run.json) | test | 2 | 96px | 75.0 | 44.0 | 40.0 | "
-        "53.0 | "
-        "**47.5** ± 5.0 | "
-    )
-    assert row.startswith(prefix) and row.endswith(" | 2 CPUs, 1 worker |")
-    match = re.fullmatch(
-        r"\[(\S+), (\S+)\] \| (\S+) \[(\S+), (\S+)\]",
-        row[len(prefix) : -len(" | 2 CPUs, 1 worker |")],
-    )
-    low, high, iqm, iqm_low, iqm_high = map(float, match.groups())
-    assert iqm == HAND_IQM
-    assert low <= 47.5 <= high and iqm_low <= HAND_IQM <= iqm_high
-    assert high - low > 2 * 5.0  # tasks resampled too: wider than the error over episodes
-    estimates = interval_estimates(HAND_SCORES)
-    assert estimates["mean"].point == pytest.approx(47.5)
-    assert (low, high) == (round(estimates["mean"].low, 1), round(estimates["mean"].high, 1))
-    assert (iqm_low, iqm_high) == (round(estimates["iqm"].low, 1), round(estimates["iqm"].high, 1))
 
 
 def test_compare_pairs_two_runs_on_their_seeds(board, capsys):
@@ -348,30 +277,6 @@ def few_shot_results(demos: int, method="te-search", solved=None) -> dict:
     return data
 
 
-def test_few_shot_runs_get_per_task_scores_and_a_demos_count_chart(board):
-    write(board, few_shot_results(5, solved=3), agent="adapters", run="te-5")
-    render(board)
-    text = (board / "README.md").read_text()
-    assert "| te-search, 5 demos | 8 (1-15) | test | 3 | 96px | **20.0** ± 0.0 |" in text  # s 1..15
-    row = next(line for line in text.splitlines() if line.startswith("| metaworld-door-open |"))
-    expected = few_shot_results(5, solved=3)["tasks"]["metaworld-door-open"]["mean"]
-    assert row == f"| metaworld-door-open | {expected:.1f} |"
-    assert not (board / "fewshot_demos.png").exists()  # one count is not a sweep
-    write(board, few_shot_results(5, "finetune", solved=6), agent="adapters", run="ft-5")
-    render(board)
-    assert not (board / "fewshot_demos.png").exists()  # nor are two methods at one count
-    write(board, few_shot_results(1, solved=1), agent="adapters", run="te-1")
-    render(board)
-    assert (board / "fewshot_demos.png").stat().st_size > 1000
-    text = (board / "README.md").read_text()
-    assert "(fewshot_demos.png)" in text
-    # ranked by few-shot mean, highest first: finetune 40, te-search 5 20, te-search 1 6.7
-    assert text.index("| 1 | adapters | [ft-5]") < text.index("| 2 | adapters | [te-5]")
-    assert text.index("| 2 | adapters | [te-5]") < text.index("| 3 | adapters | [te-1]")
-    header = next(line for line in text.splitlines() if line.startswith("| task |"))
-    assert header == "| task | #1 ft-5 | #2 te-5 | #3 te-1 |"
-
-
 def uniform(agent: str, dmc_score: float, solved=False, privileged=False) -> dict:
     """A known-tasks run that scores ``dmc_score`` on every DMC episode and 100 (``solved``)
     or 0 on every other one (the success metrics score nothing in between)."""
@@ -391,73 +296,6 @@ def uniform(agent: str, dmc_score: float, solved=False, privileged=False) -> dic
     }
 
 
-def test_rows_are_ranked_by_tasks_avg_with_privileged_references_last(board):
-    # Tasks avg (7 x success + 5 x DMC) / 12: high 83.3, mid 12.5, worse 8.3, low and tied 4.2
-    for agent, score in (("low", 10.0), ("tied", 10.0), ("mid", 30.0)):
-        write(board, uniform(agent, score), agent=agent)
-    write(board, uniform("high", 60.0, solved=True), agent="high")
-    write(board, uniform("oracle", 100.0, solved=True, privileged=True), agent="oracle")
-    write(board, uniform("mid", 20.0), agent="mid", run="worse")
-    render(board)
-    rows = [
-        line.split(" | ")[:3]
-        for line in (board / "README.md").read_text().splitlines()
-        if "](submissions/" in line
-    ]
-    assert [(rank, agent, link.split("](")[0]) for rank, agent, link in rows] == [
-        ("| 1", "high", "[run"),
-        ("| 2", "mid", "[run"),
-        ("| 3", "mid", "[worse"),
-        ("| 4", "low", "[run"),  # equal scores share a rank, in agent order
-        ("| 4", "tied", "[run"),
-        ("| †", "oracle †", "[run"),  # a reference above every entry, listed after them
-    ]
-    # a constant run (the oracle's): every resample gives the same mean and IQM
-    assert (
-        "| **100.0** ± 0.0 | [100.0, 100.0] | 100.0 [100.0, 100.0] |"
-        in (board / "README.md").read_text()
-    )
-
-
-def test_readme_tells_how_to_submit(board):
-    write(board, results())
-    render(board)
-    text = (board / "README.md").read_text()
-    section = text[text.index("## How to submit") : text.index("## Known tasks")]
-    for needle in (
-        "cortexmt-eval --agent <agent> --tasks known --split test",
-        "--out leaderboard/submissions/<agent>/<run>.json",
-        "`cortexmt-leaderboard validate` checks",
-        "recomputing from the per-episode",
-        "`first_seed` that of the `split`",
-        "at most 4 MiB",
-        "`cortexmt-leaderboard render`",
-        "`cortexmt-leaderboard compare A.json B.json`",
-        "paired standard error",
-    ):
-        assert needle in section, needle
-
-
-def test_render_is_reproducible_and_the_charts_fit_a_laptop_screen(board):
-    from PIL import Image
-
-    write(board, hand_scored())
-    write(board, uniform("other", 30.0), agent="other")
-    write(board, few_shot_results(5, solved=4), agent="adapters", run="te-5")
-    write(
-        board, results(agent="oracle", tags=("known", "unknown"), privileged=True), agent="oracle"
-    )
-    render(board)
-    first = (board / "README.md").read_text()
-    render(board)
-    assert (board / "README.md").read_text() == first  # the bootstrap is seeded
-    assert render(board, check=True) is True
-    for name in ("per_task.png", "performance_profile.png"):
-        width, height = Image.open(board / name).size
-        assert 800 <= width <= 2000 and height <= 1400, (name, width, height)
-    assert "(performance_profile.png)" in first and "(per_task.png)" in first
-
-
 def test_commands_find_the_checkouts_leaderboard_from_any_folder(
     board, tmp_path, monkeypatch, capsys
 ):
@@ -469,7 +307,7 @@ def test_commands_find_the_checkouts_leaderboard_from_any_folder(
     monkeypatch.setattr(leaderboard, "PACKAGE_LEADERBOARD", board)
     write(board, hand_scored(), run="a")
     assert main(["validate"]) == 0
-    assert f"1 submissions valid in {board}" in capsys.readouterr().out
+    assert f"1 submissions and 0 entries valid in {board}" in capsys.readouterr().out
     assert main(["render"]) == 0 and (board / "README.md").exists()
     assert main(["render", "--check"]) == 0
     capsys.readouterr()
@@ -501,14 +339,6 @@ def test_cli_validate_reports_the_broken_file(board, capsys):
     write(board, _broken(lambda d: d.pop("tasks")))
     assert main(["validate", "--root", str(board)]) == 1
     assert "run.json" in capsys.readouterr().err
-
-
-def test_committed_leaderboard_is_valid_and_fresh():
-    root = Path(__file__).parents[1] / "leaderboard"
-    check_all_submissions(root)
-    assert render(root, check=True), (
-        "leaderboard/README.md is stale: run cortexmt-leaderboard render"
-    )
 
 
 # --- issue 16, item 4: what a results file can claim ------------------------------------
@@ -740,30 +570,6 @@ def test_a_few_shot_runs_own_adaptation_folder_is_part_of_it(board):
         check_all_submissions(board)
 
 
-def test_text_that_reaches_the_readme_is_escaped(board):
-    hostile = "x | y\n# Injected heading\n<script>alert(1)</script> [click](http://evil.example)"
-    data = results()
-    data["agent_options"] = {"note": hostile}
-    data["hardware"] = {"cpus": "<img src=x onerror=alert(1)>", "workers": "2 | 3\n## Also"}
-    data["checkpoint"] = {"path": "weights/a|b<i>.safetensors", "sha256": "0" * 64}
-    write(board, data)
-    few_shot = few_shot_results(5)
-    few_shot["adaptation"]["method"] = "te|search <b>bold</b>"
-    write(board, few_shot, agent="adapters", run="fs")
-    render(board)
-    text = (board / "README.md").read_text()
-    for raw in ("<script>", "<img", "<i>", "<b>", "[click]("):
-        assert raw not in text, raw
-    assert "&lt;script&gt;alert(1)&lt;/script&gt;" in text  # shown, not run
-    lines = text.splitlines()
-    assert not [line for line in lines if line.startswith(("# Injected", "## Also"))]
-    for header in ("| # | agent | run | split |", "| # | agent | run | adaptation |"):
-        start = next(i for i, line in enumerate(lines) if line.startswith(header))
-        row = lines[start + 2]
-        assert row.count("|") == lines[start].count("|"), row  # no cell split, none added
-        assert lines[start + 3] == "", lines[start + 3]  # the row ends where it should
-
-
 def test_a_few_shot_file_must_record_its_adapted_tasks(board):
     data = few_shot_results(5)
     data["adaptation"]["tasks"] = {}
@@ -785,40 +591,6 @@ def test_a_linked_submissions_folder_is_refused(board, tmp_path):
     (board / "submissions").symlink_to(elsewhere.parent / "leaderboard-copy" / "submissions")
     with pytest.raises(SubmissionError, match="submissions: a symbolic link"):
         check_all_submissions(board)
-
-
-def test_runs_of_one_recipe_on_several_training_seeds_are_grouped(board):
-    def trained(seed, preset="c-middle-c-top", lr=3e-4):
-        scores = {name: (100.0 * (seed % 2), 0.0) for name in HAND_SCORES}
-        means = {name: sum(pair) / 2 for name, pair in scores.items()}
-        data = hand_scored(scores=scores, aggregates_field=aggregates(means))
-        train = {"preset": preset, "lr": lr, "seed": seed, "init_from": f"warm-s{seed}"}
-        data["config"] = {
-            "middle": "c",
-            "checkpoint": f"s{seed}.safetensors",
-            "training": {"train": train},
-        }
-        return data
-
-    for seed in (0, 1, 2):
-        write(board, trained(seed), run=f"f-s{seed}")
-    write(board, trained(1, lr=1e-4), run="f-other-lr-s1")  # another recipe: alone, no group
-    write(board, trained(0, preset="no-adapters"), run="b-s0")
-    render(board)
-    text = (board / "README.md").read_text()
-    section = text[text.index("## Over training seeds") :].split("\n## ")[0]
-    rows = [line for line in section.splitlines() if line.startswith("| demo")]
-    assert len(rows) == 1, rows
-    # Tasks avg 0, 50, 0 over seeds 0, 1, 2: mean 16.7, sample std 50 / sqrt(3) = 28.9
-    assert "**16.7** ± 28.9" in rows[0]
-    assert "| 0, 1, 2 |" in rows[0] and "f-other-lr-s1" not in rows[0]
-    assert "demo c-middle-c-top" in rows[0]
-
-
-def test_no_seed_table_without_runs_on_several_seeds(board):
-    write(board, results())
-    render(board)
-    assert "## Over training seeds" not in (board / "README.md").read_text()
 
 
 # --- issue 21, item 1: the observation scale in results files ----------------------------
@@ -859,19 +631,6 @@ def test_a_version_2_file_records_its_render_size(board, change, message):
         check_submission(write(board, data, run="broken"), schema())
 
 
-def test_each_row_says_at_which_scale_it_was_measured(board):
-    write(board, results(), run="v1")
-    write(board, at_scale(results(agent="late"), 224, 256), agent="late", run="paper")
-    few_shot = at_scale(few_shot_results(5), 64, 72)
-    write(board, few_shot, agent="adapters", run="fs")
-    render(board)
-    text = (board / "README.md").read_text()
-    assert "| # | agent | run | split | episodes/task | scale | Adroit |" in text
-    assert "[v1](submissions/demo/v1.json) | test | 3 | 96px | " in text
-    assert "[paper](submissions/late/paper.json) | test | 3 | 224px from 256 | " in text
-    assert "| test | 3 | 64px from 72 | " in text  # the few-shot table's row
-
-
 def test_compare_pairs_runs_of_different_lengths_on_the_seeds_both_played(board, capsys):
     a = hand_scored()  # seeds 500 and 501 of every task
     b = results(agent="demo", episodes=1)  # seed 500 only, every score 0
@@ -889,6 +648,65 @@ def test_compare_pairs_runs_of_different_lengths_on_the_seeds_both_played(board,
     assert any(line.startswith("| DMC | 54.0") for line in lines)  # 90, 80, 50, 30, 20
 
 
+def runs_of(scores: dict[str, tuple[float, float]], agent="demo") -> dict:
+    """A results file of the tasks in ``scores`` alone (two test episodes each), as
+    ``cortexmt.evaluate`` on a subset writes it."""
+    data = at_scale(results(agent=agent, tags=(), episodes=2), 96, 96)
+    data["tasks"] = {name: task_entry(name, pair) for name, pair in scores.items()}
+    data["aggregates"] = aggregates({n: t["mean"] for n, t in data["tasks"].items()})
+    return data
+
+
+def test_compare_pairs_any_tasks_both_ran_and_says_which(tmp_path):
+    from cortexmt.leaderboard import Submission, compare
+
+    def submission(name, scores):
+        return Submission(tmp_path / f"{name}.json", name, runs_of(scores))
+
+    # A quick A/B on one task each: the task's row, no aggregate table.
+    a = submission("a", {"dmc-reacher-easy": (50.0, 30.0)})
+    b = submission("b", {"dmc-reacher-easy": (20.0, 20.0)})
+    lines = compare(a, b).splitlines()
+    assert "Compared on the tasks both ran: dmc-reacher-easy." in lines
+    assert "| dmc-reacher-easy | 40.0 ± 10.0 | 20.0 ± 0.0 | 20.0 ± 10.0 |" in lines
+    assert not any(line.startswith("| aggregate") for line in lines)
+    # Some of two benchmarks, and a task only A ran: subsets titled with how many ran.
+    a = submission(
+        "a",
+        {
+            "dmc-walker-stand": (90.0, 30.0),
+            "dmc-walker-walk": (80.0, 80.0),
+            "metaworld-hammer": (100.0, 0.0),
+            "adroit-pen": (100.0, 100.0),
+        },
+    )
+    b = submission(
+        "b",
+        {
+            "dmc-walker-stand": (0.0, 0.0),
+            "dmc-walker-walk": (0.0, 0.0),
+            "metaworld-hammer": (0.0, 0.0),
+        },
+    )
+    lines = compare(a, b).splitlines()
+    assert (
+        "Compared on the tasks both ran: dmc-walker-stand, dmc-walker-walk, metaworld-hammer "
+        "(left out, run by one only: A 1, B 0)." in lines
+    )
+    assert "| DMC (2 of 5) | 70.0 ± 15.0 | 0.0 ± 0.0 | 70.0 ± 15.0 |" in lines  # (60 + 80) / 2
+    assert any(line.startswith("| Tasks avg (3 of 12) | 63.3 ± ") for line in lines)
+    assert not any(line.startswith(("| MetaWorld", "| adroit-pen")) for line in lines)
+    with pytest.raises(SubmissionError, match="share no task: A ran .*adroit-pen"):
+        compare(submission("c", {"adroit-pen": (0.0, 0.0)}), b)
+
+
+def test_cli_compare_takes_two_files_of_one_task_each(board, capsys):
+    a = write(board, runs_of({"dmc-reacher-easy": (50.0, 30.0)}), run="a")
+    b = write(board, runs_of({"dmc-reacher-easy": (20.0, 20.0)}), run="b")
+    assert main(["compare", str(a), str(b), "--root", str(board)]) == 0
+    assert "Compared on the tasks both ran: dmc-reacher-easy." in capsys.readouterr().out
+
+
 def test_compare_refuses_runs_at_different_scales(board, capsys):
     a = write(board, results(), run="a")  # version 1: 96 px, rendered at 96
     b = write(board, at_scale(results(), 96, 112), run="b")
@@ -898,12 +716,3 @@ def test_compare_refuses_runs_at_different_scales(board, capsys):
     assert "different observation scales" in error
     same = write(board, at_scale(results(), 96, 96), run="same")  # v2, the same scale as a
     assert main(["compare", str(a), str(same), "--root", str(board)]) == 0
-
-
-def test_the_cpu_a_run_recorded_is_in_its_hardware_cell_escaped(board):
-    data = hand_scored()
-    data["hardware"] |= {"cpu_vendor": "AuthenticAMD", "cpu_model": "AMD EPYC | <b>x</b>"}
-    write(board, data)
-    render(board)
-    row = next(line for line in (board / "README.md").read_text().splitlines() if "[run]" in line)
-    assert row.endswith(" | 2 CPUs (AMD EPYC &#124; &lt;b&gt;x&lt;/b&gt;), 1 worker |"), row

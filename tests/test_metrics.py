@@ -27,8 +27,11 @@ def test_aggregates_follow_the_paper():
     assert result["few_shot_mean"] == pytest.approx(sum(range(12, 27)) / 15)
 
 
-def test_partial_task_sets_get_only_complete_aggregates():
-    assert aggregates({"adroit-pen": 10.0, "adroit-relocate": 30.0}) == {"adroit": 20.0}
+def test_partial_task_sets_get_complete_aggregates_and_marked_subsets():
+    assert aggregates({"adroit-pen": 10.0, "adroit-relocate": 30.0}) == {
+        "adroit": 20.0,
+        "tasks_avg_subset": 20.0,
+    }
     assert aggregates({}) == {}
 
 

@@ -126,6 +126,7 @@ def test_collect_train_and_evaluate_at_a_cropped_scale(tmp_path, monkeypatch, ca
 
     workdir = tmp_path / "run"
     steps = ["--epochs", "1", "--steps-per-epoch", "1", "--batch-size", "8", "--val-episodes", "1"]
+    steps += ["--demos", "1"]  # the one collected (the protocol reads its own count)
     at_default = ["--tasks", TASK, *steps, "--workdir", str(tmp_path / "elsewhere")]
     assert train(at_default) == 1  # no dataset at 96 px: training reads the scale it is given
     assert "no dataset for dmc-reacher-easy at 96px" in capsys.readouterr().err

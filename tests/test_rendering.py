@@ -118,3 +118,41 @@ def test_env_frames_are_rendered_pictures():
     frame = pixels[-1].reshape(-1, 3)
     assert np.all(frame.std(axis=0) > 5)  # every channel varies: not a constant frame
     assert len(np.unique(frame, axis=0)) > 10
+
+
+@pytest.mark.parametrize("named", ["glfw", "disable"])
+def test_a_gl_backend_the_user_named_is_left_alone(monkeypatch, named):
+    from mujoco import gl_context
+
+    from cortexmt.rendering import use_requested_gl_backend
+
+    loaded = gl_context.GLContext
+    monkeypatch.setenv("MUJOCO_GL", named)
+    use_requested_gl_backend()  # not a headless backend CortexMT chose: nothing to load
+    assert gl_context.GLContext is loaded
+
+
+def test_renderers_left_open_exit_quietly_with_egl():
+    """With EGL, MuJoCo's exit hook terminates the display before weakref's finalizers ran
+    (whenever anything had made a finalizer first: here a temporary folder), so every
+    renderer left open printed an EGLError at exit; they now close before it."""
+    import os
+    import subprocess
+    import sys
+
+    code = (
+        "import tempfile\n"
+        "scratch = tempfile.TemporaryDirectory()  # a weakref.finalize before any renderer\n"
+        "import cortexmt, gymnasium as gym\n"
+        "env = gym.make('CortexMT/dmc-reacher-easy-v0', image_size=16)\n"
+        "env.reset(seed=0)\n"
+        "print('rendered')\n"
+    )
+    environment = {**os.environ, "MUJOCO_GL": "egl", "PYOPENGL_PLATFORM": "egl"}
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=environment, timeout=300
+    )
+    if result.stdout.strip() != "rendered":
+        pytest.skip(f"no EGL here: {result.stderr.strip().splitlines()[-1:]}")
+    assert result.returncode == 0
+    assert "Traceback" not in result.stderr and "Exception ignored" not in result.stderr

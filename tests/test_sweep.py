@@ -35,7 +35,7 @@ def test_each_run_of_a_sweep_is_the_run_its_recorded_command_makes(capsys, tmp_p
         command = shlex.split(results["command"])
         assert command[: 1 + len(SHARED)] == ["cortexmt-eval", *SHARED]  # the shared options,
         assert "--sweep" not in command and command[-2:] == ["--out", str(out)]  # then its own
-        alone = tmp_path / "alone.json"
+        alone = tmp_path / f"alone-{out.stem}.json"
         assert eval_main([*command[1:-1], str(alone)]) == 0
         assert json.loads(alone.read_text())["tasks"] == results["tasks"]
     assert json.loads(outs[1].read_text())["agent_options"] == {"seed": "3"}

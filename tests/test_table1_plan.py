@@ -16,7 +16,7 @@ from waiting import wait_until
 
 from cortexmt.cli import eval as eval_cli
 from cortexmt.cli import train as train_cli
-from cortexmt.paper import table1_row
+from cortexmt.policies.paper.numbers import table1_row
 
 ROOT = Path(__file__).parents[1]
 PLAN = ROOT / "runs" / "table1" / "plan.tsv"

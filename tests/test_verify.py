@@ -3,8 +3,11 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
+import re
 import shlex
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -12,11 +15,12 @@ import pytest
 from agent_packages import install_agent_package
 from frozen_agents import fake_episode
 
-import cortexmt.verify as verify_module
+import cortexmt.verification.machine as machine
 from cortexmt.catalogue import ObservationConfig
 from cortexmt.cli.leaderboard import main
 from cortexmt.evaluation import EvalConfig, evaluate
-from cortexmt.provenance import CPU_FIELDS, cpu
+from cortexmt.provenance import CPU_FIELDS, cpu, git_commit
+from cortexmt.verification.weights import PROJECT
 from cortexmt.verify import file_hashes
 
 TASK = "adroit-pen"  # 100 steps: the cheapest episodes
@@ -173,12 +177,14 @@ def test_one_episode_of_a_small_submission_verifies(tmp_path, capsys):
     code, out, err = verify(capsys, path, "--episodes", "1", "--seed", "7")
     assert code == 0, out + err
     recorded = json.loads(path.read_text())["tasks"][TASK]["episodes"][0]
-    assert f"| 400* | {recorded['score']!r} | {recorded['return']!r} |" in out
+    assert f"| 400 | {recorded['score']!r} | {recorded['return']!r} |" in out
     assert out.rstrip().endswith(
-        "all equal: 1 of 1 replayed episodes equal (1 chosen, the rest "
-        "their batchmates in batches of 10)"
+        "exact: 1 of 1 replayed episodes bit-equal (batches of 10) on the run's CPU and torch build"
     )
-    assert "episodes chosen per task: 1 (--seed 7)" in out
+    assert "at least 1 episodes per task in whole batches chosen by --seed 7" in out
+    assert "fewer than" not in out
+    code, out, _ = verify(capsys, path)  # the default, 20 per task
+    assert code == 0 and "1 of 1 tasks have fewer than 20 episodes in the file" in out
 
 
 def test_batches_replayed_by_two_workers_are_the_same_episodes(tmp_path, capsys):
@@ -186,18 +192,29 @@ def test_batches_replayed_by_two_workers_are_the_same_episodes(tmp_path, capsys)
     alone = verify(capsys, path, "--episodes", "4", "--seed", "0")
     shared = verify(capsys, path, "--episodes", "4", "--seed", "0", "--workers", "2")
     assert alone[0] == shared[0] == 0 and alone[1] == shared[1]
-    assert "all equal: 4 of 4 replayed episodes equal" in shared[1]
+    assert "exact: 4 of 4 replayed episodes bit-equal" in shared[1]
     with pytest.raises(SystemExit):
         main(["verify", str(path), "--workers", "0"])
     assert "--workers must be >= 1, got 0" in capsys.readouterr().err
 
 
-def test_a_seed_chooses_the_same_episodes_and_none_draws_one(tmp_path, capsys):
+def replayed_seeds(out: str) -> list[str]:
+    return [
+        line.split(" | ")[0].lstrip("| ") for line in out.splitlines() if line.startswith("| 4")
+    ]
+
+
+def test_a_seed_chooses_the_same_batches_and_none_draws_one(tmp_path, capsys):
     path = run(tmp_path, episodes=4, batch_size=1)
     chosen = [verify(capsys, path, "--episodes", "2", "--seed", "3")[1] for _ in range(2)]
-    assert chosen[0] == chosen[1] and chosen[0].count("* |") == 2
+    assert chosen[0] == chosen[1] and len(replayed_seeds(chosen[0])) == 2
+    others = {
+        tuple(replayed_seeds(verify(capsys, path, "--episodes", "2", "--seed", str(s))[1]))
+        for s in range(8)
+    }
+    assert len(others) > 1  # batches drawn at random, not always the first ones
     code, out, _ = verify(capsys, path, "--episodes", "1")
-    assert code == 0 and "episodes chosen per task: 1 (--seed " in out
+    assert code == 0 and "chosen by --seed " in out
     # Options may also come before the file, as in `verify --seed 3 RUN.json`.
     assert main(["verify", "--episodes", "2", "--seed", "3", str(path)]) == 0
     assert capsys.readouterr().out == chosen[0]
@@ -215,10 +232,10 @@ def test_a_tampered_episode_is_a_mismatch(tmp_path, capsys, field):
     edit(path, tamper)
     code, out, _ = verify(capsys, path, "--episodes", "2", "--seed", "0")
     assert code == 1
-    assert f"| 401* | {tampered if field == 'score' else recorded['score']!r}" in out
+    assert f"| 401 | {tampered if field == 'score' else recorded['score']!r}" in out
     assert f"{TASK} seed 401: recorded score" in out and "| NO |" in out
     assert out.count("| yes |") == 1  # seed 400 still checks out
-    assert "MISMATCH: 1 of 2 replayed episodes equal" in out
+    assert "mismatch: 1 of 2 replayed episodes bit-equal" in out
 
 
 def test_a_batch_coupled_agent_is_replayed_in_its_whole_batch(tmp_path, capsys):
@@ -228,37 +245,68 @@ def test_a_batch_coupled_agent_is_replayed_in_its_whole_batch(tmp_path, capsys):
     code, out, err = verify(capsys, path, "--episodes", "1", "--seed", "1")
     assert code == 0, out + err
     assert "batch size 10 (cortexmt-eval's default at commit" in out
-    assert "all equal: 3 of 3 replayed episodes equal (1 chosen" in out
+    assert "exact: 3 of 3 replayed episodes bit-equal (batches of 10)" in out
 
 
-def test_a_command_that_is_not_the_harness_is_refused_for_its_unknown_batch_size(tmp_path, capsys):
+def test_a_command_that_is_not_the_harness_is_not_verifiable_for_its_unknown_batch_size(
+    tmp_path, capsys
+):
     path = run(tmp_path, "coupled", episodes=1)
     edit(path, lambda data: data.update(command="python my_benchmark.py"))
-    code, _, err = verify(capsys, path, "--episodes", "1")
-    assert code == 1
-    assert "refused: the file records the command 'python my_benchmark.py'" in err
-    assert "lockstep batch size its episodes were played in is unknown" in err
+    code, out, _ = verify(capsys, path, "--episodes", "1")
+    assert code == 3
+    assert "not-verifiable: the file records the command 'python my_benchmark.py'" in out
+    assert "lockstep batch size its episodes were played in is unknown" in out
 
 
-def test_weights_that_changed_since_the_run_are_refused(tmp_path, capsys):
-    weights = tmp_path / "weights.bin"
+def test_weights_are_found_by_hash_and_changed_ones_are_not_verifiable(tmp_path, capsys):
+    """The recorded path is only a hint: the weights are looked for by SHA-256 in the
+    checkout's policies/weights/, $CORTEXMT_HOME/weights/ and --weights-dir folders."""
+    published = tmp_path / "published"
+    published.mkdir()
+    weights = published / "weights.safetensors"
     weights.write_bytes(b"the weights of the run")
     path = run(tmp_path, "weighted", checkpoint=str(weights))
-    assert verify(capsys, path, "--episodes", "1")[0] == 0
     recorded = json.loads(path.read_text())["checkpoint"]["sha256"]
+    code, out, err = verify(capsys, path, "--episodes", "1", "--weights-dir", str(published))
+    assert code == 0, out + err
+    assert f"weights {recorded[:8]}: {weights} (found by hash" in out
+    # At the recorded path but not in a searched folder: not found, though the path exists.
+    code, out, _ = verify(capsys, path, "--episodes", "1")
+    assert code == 3 and f"not-verifiable: weights {recorded[:8]} not published" in out
+    # Moved away from the recorded path, into another folder given: found there.
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    weights.rename(elsewhere / "renamed.safetensors")
+    assert verify(capsys, path, "--episodes", "1", "--weights-dir", str(elsewhere))[0] == 0
+    # Other bytes at the recorded path: never loaded, not verifiable.
     weights.write_bytes(b"other weights at the same path")
-    code, out, err = verify(capsys, path, "--episodes", "1")
-    assert code == 1 and out == ""
-    assert f"refused: checkpoint {weights}: its SHA-256 is " in err
-    assert f"the results were played with {recorded}" in err
-    kept = tmp_path / "kept.bin"  # the run's weights, found elsewhere
+    (elsewhere / "renamed.safetensors").unlink()
+    code, out, _ = verify(capsys, path, "--episodes", "1", "--weights-dir", str(published))
+    assert code == 3 and f"weights {recorded[:8]} not published" in out
+    assert f"(the run recorded {weights})" in out
+    # --checkpoint still works, held to the hash.
+    kept = tmp_path / "kept.bin"
     kept.write_bytes(b"the weights of the run")
     assert verify(capsys, path, "--episodes", "1", "--checkpoint", str(kept))[0] == 0
     code, _, err = verify(capsys, path, "--episodes", "1", "--checkpoint", str(weights))
-    assert code == 1 and "its SHA-256 is " in err
+    assert code == 1 and "refused: checkpoint " in err and "its SHA-256 is " in err
 
 
-def test_a_run_records_its_cpu_and_another_cpu_is_refused(tmp_path, capsys):
+def test_weights_under_cortexmt_home_are_found(tmp_path, capsys, monkeypatch):
+    home = tmp_path / "home"
+    (home / "weights").mkdir(parents=True)
+    weights = tmp_path / "run.safetensors"
+    weights.write_bytes(b"weights published in the cache")
+    path = run(tmp_path, "weighted", checkpoint=str(weights))
+    weights.rename(home / "weights" / "cached.safetensors")
+    monkeypatch.setenv("CORTEXMT_HOME", str(home))
+    code, out, err = verify(capsys, path, "--episodes", "1")
+    assert code == 0, out + err
+    assert str(home / "weights" / "cached.safetensors") in out
+
+
+def test_another_cpu_or_torch_build_is_compared_as_paired_samples(tmp_path, capsys):
     import torch  # loaded, as for a torch agent: its kernels' instruction set is recorded
 
     path = run(tmp_path, episodes=1)
@@ -266,78 +314,193 @@ def test_a_run_records_its_cpu_and_another_cpu_is_refused(tmp_path, capsys):
     here = cpu()
     assert {k: hardware[k] for k in here} == here and "cpu_vendor" in here
     assert here["cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert hardware["torch_build"] == torch.__version__
     code, out, _ = verify(capsys, path, "--episodes", "1")
     assert code == 0 and f"CPU: {' / '.join(here.values())} (as recorded)" in out
+    for field, other in (("cpu_model", "Another CPU"), ("torch_build", "2.14.1+cpu")):
+        edit(path, lambda data, f=field, o=other: data["hardware"].update({f: o}))
+        code, out, err = verify(capsys, path, "--episodes", "1")
+        assert code == 0, out + err
+        assert f"{other}" in out and "compared as paired samples, not bit for bit" in out
+        assert out.rstrip().splitlines()[-1].startswith("reproduced: replayed - recorded")
+
+
+def another_cpus_run(tmp_path, **options) -> Path:
+    path = run(tmp_path, **options)
     edit(path, lambda data: data["hardware"].update(cpu_model="Another CPU"))
-    code, out, err = verify(capsys, path, "--episodes", "1")
-    assert code == 1 and out == ""
-    assert "refused: the run was played on another CPU or torch build (" in err
-    assert "Another CPU" in err
+    return path
 
 
-def test_a_run_records_its_torch_build_and_another_build_is_refused(tmp_path, capsys):
-    import torch
+def set_scores(path: Path, scores: list[float], task: str = TASK) -> None:
+    def change(data):
+        for episode, score in zip(data["tasks"][task]["episodes"], scores, strict=True):
+            episode["score"] = score
 
-    path = run(tmp_path, episodes=1)
-    assert json.loads(path.read_text())["hardware"]["torch_build"] == torch.__version__
-    edit(path, lambda data: data["hardware"].update(torch_build="2.14.1+cpu"))
-    code, out, err = verify(capsys, path, "--episodes", "1")
-    assert code == 1 and out == "" and "2.14.1+cpu; here " in err
+    edit(path, change)
 
 
-def test_another_cpus_run_is_checked_statistically_and_a_shifted_one_fails(tmp_path, capsys):
-    """--statistical replays another CPU's run instead of refusing it, and passes it while its
-    scores differ by chance only: one edited episode of six passes (the mode's stated limit),
-    five fail, and scores that all differ by the same amount fail too (no spread to excuse it)."""
-    path = run(tmp_path, episodes=6, batch_size=3)
-    edit(path, lambda data: data["hardware"].update(cpu_model="Another CPU"))
-    assert verify(capsys, path, "--episodes", "6")[0] == 1  # bit for bit: refused
-    code, out, err = verify(capsys, path, "--episodes", "6", "--statistical")
-    assert code == 0, out + err
-    assert "compared as paired samples, not bit for bit" in out
-    assert "consistent: replayed - recorded score +0.00 ± 0.00" in out
-    assert "6 of 6 replayed episodes equal" in out
+def test_another_cpus_run_is_reproduced_within_the_margin_by_a_tost(tmp_path, capsys):
+    """Replayed scores that differ from the recorded ones by noise, as another CPU's do, are
+    shown equivalent; the report gives the difference, its paired error, the interval and
+    the TOST's p-value, and the share of bit-equal episodes."""
+    path = another_cpus_run(tmp_path, episodes=6, batch_size=3)
     original = [e["score"] for e in json.loads(path.read_text())["tasks"][TASK]["episodes"]]
-    assert original == [0.0] * 6  # random actions never hold the pen: each edit is -100
-
-    def raise_scores(count):
-        def change(data):
-            for episode in data["tasks"][TASK]["episodes"][:count]:
-                episode["score"] = 100.0
-
-        return change
-
-    edit(path, raise_scores(1))
-    code, out, _ = verify(capsys, path, "--episodes", "6", "--statistical")
-    assert code == 0 and "consistent: replayed - recorded score -16.67 ± 16.67" in out
-    edit(path, raise_scores(5))
-    code, out, _ = verify(capsys, path, "--episodes", "6", "--statistical")
-    assert code == 1 and "INCONSISTENT: replayed - recorded score -83.33 ± 16.67" in out
-    assert "further from these than another CPU's rounding explains" in out
-    edit(path, raise_scores(6))
-    code, out, _ = verify(capsys, path, "--episodes", "6", "--statistical")
-    assert code == 1 and "INCONSISTENT: replayed - recorded score -100.00 ± 0.00" in out
+    assert original == [0.0] * 6  # random actions never hold the pen
+    set_scores(path, [2.0, 0.0, 2.0, 0.0, 2.0, 0.0])  # replayed - recorded: -2, 0, -2, ...
+    code, out, err = verify(capsys, path, "--episodes", "6")
+    assert code == 0, out + err
+    verdict = out.rstrip().splitlines()[-1]
+    assert verdict.startswith(
+        "reproduced: replayed - recorded Tasks avg -1.00 ± 0.45 (paired standard error), 90 % "
+        "interval [-1.90, -0.10] within ±6 (TOST p = "
+    )
+    assert verdict.endswith("; 3 of 6 replayed episodes bit-equal (batches of 3)")
 
 
-def test_a_file_that_does_not_record_its_cpu_is_replayed_with_a_note(tmp_path, capsys):
+def test_a_shifted_result_on_another_cpu_is_not_reproduced(tmp_path, capsys):
+    """One edited episode of six passed the old --statistical check (within 3 errors of 0);
+    the TOST cannot show it within the margin, nor six edited ones."""
+    path = another_cpus_run(tmp_path, episodes=6, batch_size=3)
+    set_scores(path, [100.0] + [0.0] * 5)
+    code, out, _ = verify(capsys, path, "--episodes", "6")
+    assert code == 1
+    assert "not-reproduced: replayed - recorded Tasks avg -16.67 ± 16.67" in out
+    assert "NOT within ±6" in out and "further from these than another CPU's rounding" in out
+    set_scores(path, [100.0] * 6)
+    code, out, _ = verify(capsys, path, "--episodes", "6")
+    assert code == 1 and "not-reproduced: replayed - recorded Tasks avg -100.00 ± 0.00" in out
+
+
+def test_one_task_moved_on_its_own_is_not_reproduced(tmp_path, capsys):
+    """A 10-point shift of one task of two moves the mean over tasks by 5, inside the margin;
+    the per-task check finds it (every difference of that task the same)."""
+    path = another_cpus_run(tmp_path, tasks=(TASK, "adroit-relocate"), episodes=3)
+    set_scores(path, [10.0] * 3, task="adroit-relocate")
+    code, out, _ = verify(capsys, path, "--episodes", "3")
+    assert code == 1
+    assert "within ±6" in out and "moved beyond chance (Holm, 1 %): adroit-relocate -10.00" in out
+    assert out.rstrip().splitlines()[-1].startswith("not-reproduced:")
+
+
+def test_a_margin_can_be_given(tmp_path, capsys):
+    path = another_cpus_run(tmp_path, episodes=6, batch_size=3)
+    set_scores(path, [2.0, 0.0, 2.0, 0.0, 2.0, 0.0])
+    assert verify(capsys, path, "--episodes", "6", "--margin", "1")[0] == 1  # -1.9 is outside
+    with pytest.raises(SystemExit):
+        main(["verify", str(path), "--margin", "0"])
+    assert "--margin must be > 0 points, got 0.0" in capsys.readouterr().err
+
+
+def test_a_file_that_does_not_record_its_cpu_is_compared_as_paired_samples(tmp_path, capsys):
     path = run(tmp_path, episodes=1)
     edit(path, lambda data: [data["hardware"].pop(k, None) for k in CPU_FIELDS])
     code, out, _ = verify(capsys, path, "--episodes", "1")
     assert code == 0 and "CPU played on: not recorded (files of this age; here " in out
+    assert out.rstrip().splitlines()[-1].startswith("reproduced: ")
 
 
-def test_other_simulator_versions_are_refused(tmp_path, capsys, monkeypatch):
+def test_other_simulator_versions_are_not_verifiable(tmp_path, capsys, monkeypatch):
     path = run(tmp_path, episodes=1)
-    real = verify_module.installed_versions()
-    monkeypatch.setattr(verify_module, "installed_versions", lambda: {**real, "mujoco": "3.9.9"})
+    real = machine.installed_versions()
+    monkeypatch.setattr(machine, "installed_versions", lambda: {**real, "mujoco": "3.9.9"})
+    code, out, _ = verify(capsys, path, "--episodes", "1")
+    assert code == 3
+    expected = f"not-verifiable: simulator pins differ: mujoco {real['mujoco']} at the results'"
+    assert f"{expected} commit, 3.9.9 installed" in out
+
+
+def test_a_commit_that_is_no_commit_id_is_refused_and_git_writes_nothing(
+    tmp_path, capsys, monkeypatch
+):
+    """A results file is untrusted: its commit went to `git show COMMIT:PATH` unchecked, and
+    `--output=x.txt` made git write a file."""
+    path = run(tmp_path, episodes=1)
+    edit(path, lambda data: data.update(commit="--output=x.txt"))
+    monkeypatch.chdir(tmp_path)
+
+    def written():
+        return [*PROJECT.glob("x.txt*"), *tmp_path.glob("x.txt*")]
+
+    assert written() == []
+    try:
+        code, out, err = verify(capsys, path, "--episodes", "1")
+        assert written() == []
+    finally:
+        for file in written():
+            file.unlink()
+    assert code == 1 and out == ""
+    assert err.strip() == (
+        f"cortexmt-leaderboard verify: refused: {path}: field commit: expected 40 lowercase "
+        "hex digits (a git commit id), got '--output=x.txt'"
+    )
+
+
+@pytest.mark.parametrize(
+    ("field", "change", "expected"),
+    [
+        ("commit", lambda d: d.update(commit=d["commit"].upper()), "40 lowercase hex digits"),
+        ("agent", lambda d: d.update(agent="evil..module:Agent"), "a registered agent name or"),
+        (
+            "agent_options",
+            lambda d: d.update(agent_options={"checkpoint": "/elsewhere.safetensors"}),
+            "a Python identifier other than checkpoint, device, search_path",
+        ),
+        (
+            "tasks",
+            lambda d: d["tasks"].update({"../../outside": d["tasks"][TASK]}),
+            "CortexMT task names",
+        ),
+        (
+            "command --batch-size",
+            lambda d: d.update(command=d["command"] + " --batch-size=-1"),
+            "a positive integer",
+        ),
+    ],
+)
+def test_recorded_values_that_reach_git_a_path_or_an_import_are_checked(
+    tmp_path, capsys, field, change, expected
+):
+    path = run(tmp_path, episodes=1)
+    edit(path, change)
     code, out, err = verify(capsys, path, "--episodes", "1")
     assert code == 1 and out == ""
-    expected = f"refused: simulator pins differ: mujoco {real['mujoco']} at the results' commit"
-    assert f"{expected}, 3.9.9 installed" in err
+    assert f"refused: {path}: field {field}: expected {expected}" in err
+    assert len(err.strip().splitlines()) == 1
+
+
+def test_an_agent_that_cannot_be_imported_is_not_verifiable(tmp_path, capsys):
+    path = run(tmp_path, episodes=1)
+    edit(path, lambda data: data.update(agent="not_installed_anywhere:Agent"))
+    code, out, _ = verify(capsys, path, "--episodes", "1")
+    assert code == 3
+    assert "not-verifiable: agent 'not_installed_anywhere:Agent' cannot be loaded here" in out
+
+
+def test_an_agent_by_import_path_is_imported_from_agent_path(tmp_path, capsys, monkeypatch):
+    """An outside agent (a folder of its own, not installed) recorded by import path."""
+    from cortexmt.agents import SEARCH_PATH_VARIABLE
+
+    monkeypatch.setenv(SEARCH_PATH_VARIABLE, "")  # restored after the test, as is sys.path
+    monkeypatch.setattr(sys, "path", list(sys.path))
+    folder = tmp_path / "outside"
+    folder.mkdir()
+    (folder / "verify_outside_agent.py").write_text(TEST_AGENTS)
+    path = run(tmp_path, "weighted", episodes=1)  # the same class, registered
+    edit(path, lambda data: data.update(agent="verify_outside_agent:Weighted"))
+    try:
+        code, out, _ = verify(capsys, path, "--episodes", "1")
+        assert code == 3 and "no module named 'verify_outside_agent'" in out
+        code, out, err = verify(capsys, path, "--episodes", "1", "--agent-path", str(folder))
+        assert code == 0, out + err
+        assert out.rstrip().splitlines()[-1].startswith("exact: 1 of 1")
+    finally:
+        sys.modules.pop("verify_outside_agent", None)
+    code, _, err = verify(capsys, path, "--agent-path", str(tmp_path / "absent"))
+    assert code == 1 and f"{tmp_path / 'absent'}: no such folder" in err
 
 
 def test_pins_of_a_commit_not_in_the_checkout_cannot_be_checked():
-    note = verify_module.check_simulators("0" * 40)
+    note = machine.check_simulators("0" * 40)
     assert note.startswith("simulator pins: cannot be checked, commit 0000")
 
 
@@ -366,10 +529,10 @@ def test_a_few_shot_run_is_replayed_from_the_adaptation_it_records(tmp_path, cap
         data["adaptation"]["tasks"][UNSEEN]["state"]["embedding"][0] += 0.5
 
     edit(path, other_state)  # no longer the recorded file: adapting again needs the demos
-    code, _, err = verify(capsys, path, "--episodes", "1")
-    assert code == 1
-    assert f"refused: {UNSEEN}: its adaptation is not in the results file" in err
-    assert "needs its demonstrations under $CORTEXMT_HOME: no dataset for" in err
+    code, out, _ = verify(capsys, path, "--episodes", "1")
+    assert code == 3
+    assert f"not-verifiable: {UNSEEN}: its adaptation is not in the results file" in out
+    assert "needs its demonstrations under $CORTEXMT_HOME: no dataset for" in out
 
 
 def test_a_few_shot_run_without_its_state_is_adapted_again_to_the_same_hash(
@@ -391,12 +554,13 @@ def test_a_few_shot_run_without_its_state_is_adapted_again_to_the_same_hash(
     assert code == 1
     assert f"adaptation of {UNSEEN} differs: adapted again from demos [0, 1]" in out
     assert "| - | - | NO |" in out
-    # Statistically (another CPU adapts to other arrays), the episodes are played with the
-    # new adaptation and their scores compared.
-    code, out, err = verify(capsys, path, "--episodes", "1", "--statistical")
+    # On another CPU (which adapts to other arrays), the episodes are played with the new
+    # adaptation and their scores compared.
+    edit(path, lambda data: data["hardware"].update(cpu_model="Another CPU"))
+    code, out, err = verify(capsys, path, "--episodes", "1")
     assert f"{UNSEEN}: adapted again, other arrays than the recorded file" in out
     assert "| - | - | NO |" not in out and "adaptation of" not in out
-    assert code == 0 and "consistent: replayed - recorded score +0.00 (a task has 1" in out
+    assert code == 0 and "reproduced: replayed - recorded Tasks avg +0.00 ± 0.00" in out
 
 
 def test_an_adaptation_file_is_the_same_bytes_every_time_it_is_written(tmp_path):
@@ -436,3 +600,71 @@ def test_a_run_is_replayed_at_its_scale_and_a_version_1_file_still_verifies(tmp_
     edit(old, version_1)  # as files written before render_size read
     code, out, err = verify(capsys, old, "--episodes", "1")
     assert code == 0, out + err
+
+
+def board_run(tmp_path: Path) -> tuple[Path, Path]:
+    """A leaderboard folder with the project's schema and one results file in it."""
+    root = tmp_path / "board"
+    (root / "submissions" / "random").mkdir(parents=True)
+    (root / "schema.json").write_text((PROJECT / "leaderboard" / "schema.json").read_text())
+    return root, run(tmp_path, episodes=2, name="board/submissions/random/val-2ep.json")
+
+
+def test_record_writes_a_new_verdict_record_each_time(tmp_path, capsys):
+    from cortexmt.verification import latest_verdicts
+
+    root, path = board_run(tmp_path)
+    code, out, err = verify(capsys, path, "--episodes", "1", "--seed", "5", "--root", str(root))
+    assert code == 0 and "record:" not in out and not (root / "verification").exists()
+    written = []
+    for _ in range(2):
+        code, out, err = verify(capsys, path, "--episodes", "1", "--record", "--root", str(root))
+        assert code == 0, out + err
+        written.append(Path(out.rstrip().splitlines()[-1].removeprefix("record: ")))
+    assert written[0] != written[1] and all(p.is_file() for p in written)
+    assert written[0].parent == root / "verification" / "records" / "random"
+    assert re.fullmatch(r"val-2ep--\d{8}T\d{6}Z(-\d+)?\.json", written[0].name)
+    record = json.loads(written[1].read_text())
+    assert record["schema"] == "cortexmt-verification/1"
+    assert record["results_file"] == "submissions/random/val-2ep.json"
+    assert record["results_sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+    assert record["verdict"] == "exact" and record["reason"].startswith("2 of 2 replayed")
+    assert (record["episodes_per_task"], record["episodes_replayed"], record["bit_equal"]) == (
+        1,
+        2,
+        2,
+    )
+    assert record["difference"] is None and record["margin"] is None  # bit for bit: no test
+    assert record["cpu"] == cpu() and record["commit"] == git_commit()
+    assert record["command"].startswith(f"cortexmt-leaderboard verify {path} --episodes 1 --seed")
+    assert record["command"].endswith("--record") and record["wall_time_s"] >= 0
+    assert latest_verdicts(root) == {"submissions/random/val-2ep.json": record}
+    # The same file played on another CPU: a new record, the newest, with the test's numbers.
+    edit(path, lambda data: data["hardware"].update(cpu_model="Another CPU"))
+    assert latest_verdicts(root) == {}  # the records checked other bytes
+    code, out, _ = verify(capsys, path, "--episodes", "2", "--record", "--root", str(root))
+    assert code == 0
+    record = json.loads(Path(out.rstrip().splitlines()[-1].removeprefix("record: ")).read_text())
+    assert record["verdict"] == "reproduced" and record["margin"] == 6.0
+    assert record["difference"] == 0.0 and record["paired_error"] == 0.0
+    assert latest_verdicts(root)["submissions/random/val-2ep.json"] == record
+    assert len(list((root / "verification" / "records" / "random").iterdir())) == 3
+
+
+def test_record_is_refused_for_a_file_outside_the_leaderboard(tmp_path, capsys):
+    root, _ = board_run(tmp_path)
+    outside = run(tmp_path, episodes=1, name="outside.json")
+    code, out, err = verify(capsys, outside, "--record", "--root", str(root))
+    assert code == 1 and out == ""
+    assert f"refused: {outside} is not a results file of the leaderboard at {root}" in err
+
+
+def test_not_verifiable_is_recorded_too(tmp_path, capsys):
+    root, path = board_run(tmp_path)
+    edit(path, lambda data: data.update(agent="not_installed_anywhere:Agent"))
+    code, out, _ = verify(capsys, path, "--record", "--root", str(root))
+    assert code == 3
+    record = json.loads(Path(out.rstrip().splitlines()[-1].removeprefix("record: ")).read_text())
+    assert record["verdict"] == "not-verifiable" and "cannot be loaded here" in record["reason"]
+    assert record["episodes_replayed"] == 0 and record["mode"] is None
+    assert "chosen by --seed " in out and "; not replayed" in out

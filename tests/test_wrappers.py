@@ -209,6 +209,31 @@ def test_channel_layout_holds_the_same_frames(task, random_actions):
 
 
 @pytest.mark.parametrize(
+    "task",  # the layout is the wrappers' (one backend quick, the others slow: 3-5 s each)
+    [
+        t if t.startswith("dmc") else pytest.param(t, marks=pytest.mark.slow)
+        for t in ONE_PER_BENCHMARK
+    ],
+)
+def test_frame_layout_is_the_newest_frame_of_the_stack(task, random_actions):
+    """``pixel_layout="frame"``: what a dataset stores per step, what its recovered env emits."""
+    size = TEST_IMAGE_SIZE
+    stacked, single = make(task), make(task, pixel_layout="frame")
+    assert set(single.observation_space.spaces) == {"frame", "proprio"}
+    assert single.observation_space["frame"] == spaces.Box(0, 255, (size, size, 3), np.uint8)
+    assert single.observation_space["proprio"] == stacked.observation_space["proprio"]
+    pairs = [(stacked.reset(seed=5)[0], single.reset(seed=5)[0])]
+    for action in random_actions(3, seed=3):
+        pairs.append((stacked.step(action)[0], single.step(action)[0]))
+    for stack, one in pairs:
+        np.testing.assert_array_equal(one["frame"], stack["pixels"][-1])
+        np.testing.assert_array_equal(one["proprio"], stack["proprio"])
+        assert single.observation_space.contains(one)
+    stacked.close()
+    single.close()
+
+
+@pytest.mark.parametrize(
     "kwargs, message",
     [
         (
@@ -218,6 +243,7 @@ def test_channel_layout_holds_the_same_frames(task, random_actions):
         ),
         ({"pixel_layout": None}, "pixel_layout must be 'frames'.*got None"),
         ({"pixel_layout": "channels", "pixels": False}, "needs pixels=True, got pixels=False"),
+        ({"pixel_layout": "frame", "pixels": False}, "needs pixels=True, got pixels=False"),
         ({"state": "yes"}, "state must be True or False, got 'yes'"),
         ({"pixels": "no"}, "pixels must be True or False, got 'no'"),
     ],

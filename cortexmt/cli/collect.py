@@ -61,11 +61,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             flush=True,
         )
         print_notes(report)
-    root = datasets_root()
+    from cortexmt.datasets import minari_setup_line
+
     print(
-        f"\ndatasets in {root}; to read them with Minari: "
-        f"MINARI_DATASETS_PATH={root} python -c 'import minari; minari.load_dataset(ID)', "
-        "or cortexmt.datasets.minari_dataset(task)"
+        f"\ndatasets in {datasets_root()}, read by cortexmt.datasets.minari_dataset(task); "
+        f"{minari_setup_line()}"
     )
     return 0
 

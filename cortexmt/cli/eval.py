@@ -1,4 +1,4 @@
-"""``cortexmt-eval``: score a registered agent on the CortexMT tasks."""
+"""``cortexmt-eval``: score an agent, registered or given by import path, on the CortexMT tasks."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from cortexmt.agents import list_agents
+from cortexmt.agents import AgentError, add_search_path, list_agents, path_safe_name
 from cortexmt.cli import (
     add_observation_arguments,
     add_tasks_argument,
@@ -22,7 +22,7 @@ from cortexmt.runfolder import recorded_command
 from cortexmt.sweep import SweepError, read_sweep
 
 #: What stops a run with a one-line message and exit code 1.
-RUN_ERRORS = (EvaluationError, JournalError, DeviceError, KeyError, ValueError)
+RUN_ERRORS = (EvaluationError, AgentError, JournalError, DeviceError, KeyError, ValueError)
 
 
 def results_table(results: dict) -> str:
@@ -39,7 +39,19 @@ def results_table(results: dict) -> str:
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="cortexmt-eval", description=__doc__)
     parser.add_argument("--list-agents", action="store_true", help="list registered agents")
-    parser.add_argument("--agent", help="a registered agent name")
+    parser.add_argument(
+        "--agent",
+        help="a registered agent name (see --list-agents), or an Agent class by import path, "
+        "package.module:ClassName, found in --agent-path or on sys.path",
+    )
+    parser.add_argument(
+        "--agent-path",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="a folder to look for an import-path agent's module in, before sys.path "
+        "(repeatable); worker processes and Ray actors started here look there too",
+    )
     parser.add_argument("--checkpoint", help="the agent's checkpoint file, if it takes one")
     parser.add_argument(
         "--agent-option",
@@ -58,10 +70,15 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--split",
         choices=["val", "test"],
-        default="test",
-        help="val: seeds 400+i, test: seeds 500+i (default: test)",
+        default=EvalConfig.split,  # one set of defaults with cortexmt.evaluate
+        help=f"val: seeds 400+i, test: seeds 500+i (default: {EvalConfig.split})",
     )
-    parser.add_argument("--episodes", type=int, default=100, help="episodes per task (default 100)")
+    parser.add_argument(
+        "--episodes",
+        type=int,
+        default=EvalConfig.episodes,
+        help=f"episodes per task (default {EvalConfig.episodes})",
+    )
     parser.add_argument(
         "--backend",
         choices=BACKENDS,
@@ -103,7 +120,14 @@ def _parser() -> argparse.ArgumentParser:
         "reset) takes longer (default: no limit)",
     )
     add_observation_arguments(parser)
-    parser.add_argument("--out", help="results JSON (default: results/<agent>-<split>.json)")
+    parser.add_argument(
+        "--out",
+        help="results JSON (default: results/<agent>-<split>.json, an import path's ':' made "
+        "'.'); an existing file is refused (its journal, <out>.partial.sqlite, resumes)",
+    )
+    parser.add_argument(
+        "--overwrite", action="store_true", help="replace an existing --out results file"
+    )
     parser.add_argument("--video", metavar="DIR", help="write each task's first episode as mp4")
     parser.add_argument(
         "--fewshot-demos",
@@ -149,12 +173,16 @@ def _config(
         )
     except (KeyError, ValueError) as error:
         parser.error(str(error))
-    return config, args.out or f"results/{args.agent}-{args.split}.json"
+    return config, args.out or f"results/{path_safe_name(args.agent)}-{args.split}.json"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    try:
+        add_search_path(args.agent_path)
+    except ValueError as error:
+        parser.error(f"--agent-path: {error}")
     if args.list_agents:
         print("\n".join(list_agents()))
         return 0
@@ -164,7 +192,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--agent is required (see --list-agents)")
     config, out = _config(parser, args, argv)
     try:
-        results = evaluate(config, out)
+        results = evaluate(config, out, overwrite=args.overwrite)
     except RUN_ERRORS as error:
         print(f"cortexmt-eval: {error}", file=sys.stderr)
         return 1
@@ -195,7 +223,7 @@ def _sweep(parser: argparse.ArgumentParser, args: argparse.Namespace, argv: list
         configs.append(config)
         outs.append(out)
     try:
-        everything = evaluate_many(configs, outs)
+        everything = evaluate_many(configs, outs, overwrite=args.overwrite)
     except RUN_ERRORS as error:
         print(f"cortexmt-eval: {error}", file=sys.stderr)
         return 1

@@ -229,7 +229,9 @@ def score_on_validation_seeds(
         observation=observation,
         command=recorded_command("cortexmt-eval", arguments),
     )
-    return evaluate(eval_config, str(out), progress=False)
+    # The run's own file: an epoch validated again after an interruption (its file written,
+    # its log row not) is scored again on the same weights, not refused.
+    return evaluate(eval_config, str(out), progress=False, overwrite=True)
 
 
 def tasks_mean(results: dict) -> float:

@@ -42,6 +42,8 @@ def recipe(s: Submission) -> str | None:
         "config": config,
         "train": {k: v for k, v in train.items() if k not in PER_SEED_FIELDS + SELECTION_FIELDS},
         "epoch": kept_epoch(s.data["agent"], training, train),
+        # demonstrations read per task: none recorded means the legacy 25 of each
+        "demos": training.get("demos"),
     }
     return json.dumps(shared, sort_keys=True)
 

@@ -11,13 +11,17 @@ import pytest
 from test_leaderboard import board, results, task_entry, write  # noqa: F401 (fixture)
 
 from cortexmt.catalogue import CATALOGUE
-from cortexmt.cli.leaderboard import main
 from cortexmt.leaderboard import check_all_submissions
-from cortexmt.leaderboard_paper import BEGIN, END, paper_tables, verdict
 from cortexmt.leaderboard_readme import render
-from cortexmt.leaderboard_recipes import recipe_groups
 from cortexmt.metrics import aggregates
-from cortexmt.paper import TABLE1_EPISODES, appendix_row, few_shot_method, table1_row
+from cortexmt.policies.paper.numbers import (
+    TABLE1_EPISODES,
+    appendix_row,
+    few_shot_method,
+    table1_row,
+)
+from cortexmt.policies.paper.recipes import recipe_groups
+from cortexmt.policies.paper.tables import paper_tables, verdict
 
 EPISODES = TABLE1_EPISODES
 
@@ -258,24 +262,29 @@ def test_training_configurations_are_read_without_torch():
     code = (
         "import sys; from cortexmt.policies import TRAIN_CONFIGS, train_config_class;"
         "[train_config_class(agent)() for agent in TRAIN_CONFIGS];"
-        "import cortexmt.leaderboard_recipes; print('torch' in sys.modules)"
+        "import cortexmt.policies.paper.recipes; print('torch' in sys.modules)"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
 
 
-def test_render_writes_and_checks_the_project_readme_block(board):  # noqa: F811
-    readme = board.parent / "README.md"
-    readme.write_text(f"# Project\n\nbefore\n\n{BEGIN}\nstale\n{END}\n\nafter\n")
+def test_the_page_command_writes_and_checks_docs_paper_md(board):  # noqa: F811
+    from cortexmt.policies.paper.__main__ import main as page_main
+
+    page = board.parent / "docs" / "paper.md"
     write(board, trained(0, 15), agent="adapters", run="f")
-    assert main(["render", "--check", "--root", str(board)]) == 1
-    render(board)
-    text = readme.read_text()
-    assert text.startswith("# Project\n\nbefore\n\n" + BEGIN + "\n") and text.endswith(
-        END + "\n\nafter\n"
-    )
-    assert "stale" not in text and "[s0](leaderboard/submissions/adapters/f.json) 50.0" in text
-    assert main(["render", "--check", "--root", str(board)]) == 0
-    readme.write_text("# Another project, no block\n")
-    render(board)
-    assert readme.read_text() == "# Another project, no block\n"
+    assert page_main(["--check", "--root", str(board)]) == 1  # not written yet
+    assert page_main(["--root", str(board)]) == 0
+    text = page.read_text()
+    assert "[s0](../leaderboard/submissions/adapters/f.json) 50.0" in text
+    assert page_main(["--check", "--root", str(board)]) == 0
+    write(board, trained(1, 30), agent="adapters", run="f-s1")
+    assert page_main(["--check", "--root", str(board)]) == 1  # a new run: stale
+
+
+def test_the_leaderboard_render_leaves_the_project_readme_alone(board):  # noqa: F811
+    readme = board.parent / "README.md"
+    readme.write_text("# Project\n\nno generated block\n")
+    write(board, trained(0, 15), agent="adapters", run="f")
+    render(board, charts=False)
+    assert readme.read_text() == "# Project\n\nno generated block\n"
