@@ -19,7 +19,13 @@ What it does, per task:
 2. BC: an MLP 256-256-256 ReLU on standardised states, native actions as targets (MSE,
    Adam, lr 1e-3, batch 256: CortexBench's BC recipe), evaluated at each of ``--epochs``.
 3. Evaluation: closed loop on validation seeds 400+i, scored with the task's metric; also
-   the share of episodes with success at some step, and a held-out-demo R^2 of the fit.
+   the share of episodes with success at some step, how near the goal each came, and a
+   held-out-demo R^2 of the fit.
+
+Variants, to say why state-BC fails: ``--with-change`` (the policy also reads the state's
+change since the last step, the motion stacked frames show), ``--residual`` (the MLP predicts
+the command relative to the current joint positions), and ``--mode predictability`` (only
+ridge fits: how much of a held-out demo's actions the state, or the previous action, explains).
 
 Usage (from the repository root)::
 
