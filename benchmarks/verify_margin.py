@@ -76,8 +76,8 @@ def replay_identity(data: dict) -> tuple:
 
 def machine(data: dict) -> str:
     hardware = data["hardware"]
-    cpu = hardware.get("cpu_model", "CPU not recorded")
-    return f"{cpu} {hardware.get('cpu_capability', '')}, commit {data['commit'][:7]}".strip()
+    cpu = " ".join(str(hardware[k]) for k in ("cpu_model", "cpu_capability") if k in hardware)
+    return f"{cpu or 'CPU not recorded'}, commit {data['commit'][:7]}"
 
 
 def paired(a: dict, b: dict) -> dict[str, tuple[np.ndarray, np.ndarray]] | None:
