@@ -12,7 +12,6 @@ stays where it is and is listed on the archive page.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import re
 import shutil
@@ -30,6 +29,7 @@ from cortexmt.leaderboard import (
     read_json,
     submission_folder,
 )
+from cortexmt.verification.records import sha256_bytes
 
 ENTRY_SCHEMA = "cortexmt-entry/1"
 #: An entry's name: its manifest's file name and its row's label.
@@ -79,10 +79,6 @@ class Entry:
 
 def entries_dir(root: Path) -> Path:
     return root / "entries"
-
-
-def file_sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 def setting_of(s: Submission) -> str | None:
@@ -178,7 +174,7 @@ def check_entries(root: Path, checked: Iterable[Submission]) -> list[Entry]:
             s = by_file.get(run.file)
             if s is None:
                 raise EntryError(f"{where}: no such submission")
-            if file_sha256(s.path) != run.sha256:
+            if sha256_bytes(s.path) != run.sha256:
                 raise EntryError(f"{where}: its bytes are not those the entry pinned (edited?)")
             _check_joins(entry, s, where)
             if run.file in owner:
@@ -221,7 +217,7 @@ def submit(
         raise EntryError(f"entry name: lower-case letters, digits and '-', got {name!r}")
     s = check_submission(results, schema, in_board=False)
     target = root / "submissions" / submission_folder(s.data["agent"]) / results.name
-    if target.exists() and file_sha256(target) != file_sha256(results):
+    if target.exists() and sha256_bytes(target) != sha256_bytes(results):
         raise EntryError(f"{target} exists with other bytes: a new run needs a new file name")
     manifest = entries_dir(root) / f"{name}.json"
     entry = read_entry(manifest) if manifest.exists() else None
@@ -235,7 +231,7 @@ def submit(
         raise EntryError(f"entry {name} already holds {relative}")
     _check_joins(entry, s, f"entry {name}: {relative}")
     checkpoint = s.data.get("checkpoint") or {}
-    run = EntryRun(relative, file_sha256(results), checkpoint.get("sha256"), training_seed(s))
+    run = EntryRun(relative, sha256_bytes(results), checkpoint.get("sha256"), training_seed(s))
     entry = replace(entry, runs=(*entry.runs, run))
     entry_from_dict(manifest, json.loads(entry.to_json()))  # the manifest's own rules
     if not target.exists():

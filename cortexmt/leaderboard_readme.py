@@ -20,6 +20,7 @@ import numpy as np
 
 from cortexmt.catalogue import BENCHMARKS, CATALOGUE
 from cortexmt.leaderboard import (
+    _BENCHMARK_TITLES,
     Submission,
     _cell,
     _episode_scores,
@@ -47,7 +48,6 @@ PROFILE_CHART = "performance_profile.png"
 #: The few-shot mean against the number of demos (ablations page).
 DEMOS_CHART = "fewshot_demos.png"
 PAGES = ("README.md", "ablations.md", "archive.md")
-_BENCHMARK_TITLES = {"adroit": "Adroit", "dmc": "DMC", "metaworld": "MetaWorld"}
 
 
 #: What markdown or HTML could read in a table cell, as text: ``<`` and ``&`` as entities
