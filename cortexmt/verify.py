@@ -93,6 +93,8 @@ class Verification:
     notes: list[str] = field(default_factory=list)
     #: Why the claim cannot be checked here, when it cannot.
     unverifiable: str | None = None
+    #: This checkout's commit when the replay started (the code that replays).
+    commit: str = field(default_factory=git_commit)
 
     @property
     def verdict(self) -> str:
@@ -227,7 +229,7 @@ class Verification:
             "notes": self.notes,
             "cpu": cpu(),
             "torch": torch.__version__ if torch is not None else None,
-            "commit": git_commit(),
+            "commit": self.commit,
             "command": command,
             "wall_time_s": round(wall, 1),
             "created": timestamp(),
